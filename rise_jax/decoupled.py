@@ -1,0 +1,115 @@
+"""CoM-decoupled form of the EoM: Proposition 1, eq. (2)-(5).
+
+With S = -M_t^{-1} M_tr and eta = [p_c; r] (r = [phi; theta]), q_dot = S_tilde eta_dot and
+
+  (3a)  m_L p_c'' + m_L g b3 = R b3 T + Delta_t
+  (3b)  M_r~ r'' + C_r~ r' = [S^T R b3, Q~] u + Delta_r
+
+and the split q_u = p_c[0:2], q_f = [p_c[2]; r] of eq. (4)-(5).
+
+Two points where we follow the derivation rather than the printed text:
+
+* Disturbance. Pre-multiplying (1) by S_tilde^T gives Delta_t = Delta[0:3] and
+  Delta_r = S^T Delta[0:3] + Delta[3:]. The paper prints Delta_t = [I S] Delta and
+  Delta_r = [0 I] Delta, which is S_tilde (not S_tilde^T) applied to Delta; for a
+  generalised force in q coordinates only the S_tilde^T form equals (1) (tested).
+* Input matrix of (5b). u_bar carries T_bar = (b3^T R b3) T, so for (5b) to equal (4b)
+  the lower-left block of B_f is S^T R b3 / (b3^T R b3), not S^T R b3 (tested).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from rise_jax.dynamics import body_jacobians, coriolis_term
+from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix
+
+
+class DecoupledForm(NamedTuple):
+    """Quantities of eq. (3)-(5) at one state (n = number of joints, nr = 3 + n)."""
+
+    total_mass: jnp.ndarray  # () kg, m_L
+    com: jnp.ndarray  # (3,) m, p_c
+    com_velocity: jnp.ndarray  # (3,) m/s, p_c'
+    S: jnp.ndarray  # (3, nr), S = -M_t^{-1} M_tr
+    M_r: jnp.ndarray  # (nr, nr), M_r~ = M_r - M_tr^T M_t^{-1} M_tr
+    Cr_rdot: jnp.ndarray  # (nr,), C_r~ r'
+    thrust_direction: jnp.ndarray  # (3,), R b3
+    Q_tilde: jnp.ndarray  # (nr, nr), blkdiag(Q^T, I_n)
+    M_f: jnp.ndarray  # (nr + 1, nr + 1), blkdiag(m_L, M_r~), eq. (4b)
+    C_f: jnp.ndarray  # (nr + 1,), [m_L g; C_r~ r'], eq. (4b)
+    B_f: jnp.ndarray  # (nr + 1, nr + 1), eq. (5b) input matrix acting on u_bar
+    B_u: jnp.ndarray  # (2,), [b1^T R b3; b2^T R b3], eq. (4a)
+
+
+def decoupled_form(model, params, q, qd) -> DecoupledForm:
+    """All eq. (3)-(5) quantities from one evaluation of the body Jacobians and C qd."""
+    n = model.n_joints
+    dtype = q.dtype
+    jac = body_jacobians(model, params, q)
+    total_mass = jnp.sum(jac.mass)
+    # M_t = m_L I_3 (p is the base CoM), so M_tr = sum_i m_i J_v,i[:, 3:] and S = -M_tr / m_L.
+    M_tr = jnp.einsum("b,bkj->kj", jac.mass, jac.linear[:, :, 3:])
+    S = -M_tr / total_mass
+    M_rr = jnp.einsum("b,bki,bkj->ij", jac.mass, jac.linear[:, :, 3:], jac.linear[:, :, 3:]) + jnp.einsum(
+        "bki,bkl,blj->ij", jac.angular[:, :, 3:], jac.world_inertia, jac.angular[:, :, 3:]
+    )
+    M_r = M_rr - M_tr.T @ M_tr / total_mass
+    bias = coriolis_term(model, params, q, qd)
+    # Lower block of S_tilde^T (M S_tilde' eta' + C q'): the S_tilde' part cancels exactly.
+    Cr_rdot = S.T @ bias[:3] + bias[3:]
+
+    rotation = euler_zyx_matrix(q[3:6])
+    thrust_direction = rotation[:, 2]
+    Q_tilde = _blkdiag(euler_rate_matrix(q[3:6]).T, jnp.eye(n, dtype=dtype))
+    vertical = thrust_direction[2]  # b3^T R b3
+    M_f = _blkdiag(total_mass[None, None], M_r)
+    C_f = jnp.concatenate([(total_mass * model.gravity)[None], Cr_rdot])
+    B_f = jnp.block(
+        [
+            [jnp.ones((1, 1), dtype), jnp.zeros((1, 3 + n), dtype)],
+            [(S.T @ thrust_direction / vertical)[:, None], Q_tilde],
+        ]
+    )
+    com = jac.mass @ jac.com / total_mass
+    com_velocity = qd[:3] - S @ qd[3:]
+    return DecoupledForm(
+        total_mass=total_mass,
+        com=com,
+        com_velocity=com_velocity,
+        S=S,
+        M_r=M_r,
+        Cr_rdot=Cr_rdot,
+        thrust_direction=thrust_direction,
+        Q_tilde=Q_tilde,
+        M_f=M_f,
+        C_f=C_f,
+        B_f=B_f,
+        B_u=thrust_direction[:2],
+    )
+
+
+def split_disturbance(S, delta):
+    """(Delta_t, Delta_r) of Proposition 1 from a generalised force Delta in q coordinates."""
+    return delta[:3], S.T @ delta[:3] + delta[3:]
+
+
+def decoupled_accelerations(model, params, q, qd, u, delta=None):
+    """(p_c'', r'') from eq. (3a)-(3b); equals the q-form of eq. (1) (tested)."""
+    form = decoupled_form(model, params, q, qd)
+    if delta is None:
+        delta = jnp.zeros(model.n_dof, q.dtype)
+    delta_t, delta_r = split_disturbance(form.S, delta)
+    gravity = jnp.array([0.0, 0.0, model.gravity], q.dtype)
+    com_acc = (form.thrust_direction * u[0] + delta_t) / form.total_mass - gravity
+    input_r = form.S.T @ form.thrust_direction * u[0] + form.Q_tilde @ u[1:]
+    r_acc = jnp.linalg.solve(form.M_r, input_r + delta_r - form.Cr_rdot)
+    return com_acc, r_acc
+
+
+def _blkdiag(a, b):
+    top = jnp.concatenate([a, jnp.zeros((a.shape[0], b.shape[1]), a.dtype)], axis=1)
+    bottom = jnp.concatenate([jnp.zeros((b.shape[0], a.shape[1]), a.dtype), b], axis=1)
+    return jnp.concatenate([top, bottom], axis=0)

@@ -1,0 +1,233 @@
+"""Model files: parse, validate, and split into static structure and physical parameters.
+
+A model file is a small URDF-like TOML document (format in the README, "Model files").
+Loading it gives two objects:
+
+* :class:`ArmModel` -- the static structure (number of joints, joint placements and
+  axes, gravity). It is hashable by identity and closed over by jitted functions.
+* :class:`PhysicalParams` -- a pytree of arrays (masses, inertias, link CoM offsets),
+  the quantities that are uncertain, batched by ``vmap`` and differentiated.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+PAPER_MODEL_FILE = "paper_arm.toml"
+
+
+class PhysicalParams(NamedTuple):
+    """Inertial parameters of the aerial manipulator (n = number of joints)."""
+
+    base_mass: jnp.ndarray  # () kg, m_0
+    base_inertia: jnp.ndarray  # (3, 3) kg m^2, about the base CoM, base frame
+    link_mass: jnp.ndarray  # (n,) kg, m_1..m_n
+    link_inertia: jnp.ndarray  # (n, 3, 3) kg m^2, about each link CoM, link frame
+    link_com: jnp.ndarray  # (n, 3) m, link CoM in its link (joint) frame
+
+    @property
+    def total_mass(self):
+        """m_L of Proposition 1, kg."""
+        return self.base_mass + jnp.sum(self.link_mass)
+
+    def astype(self, dtype) -> "PhysicalParams":
+        return PhysicalParams(*(jnp.asarray(x, dtype=dtype) for x in self))
+
+
+@dataclass(frozen=True, eq=False)
+class ArmModel:
+    """Static structure of a multirotor with a serial arm of revolute joints.
+
+    Compared and hashed by identity, so it can be a static argument / closure of jit.
+    Arrays are numpy (constants folded into the compiled program).
+    """
+
+    name: str
+    gravity: float  # m/s^2, along -z of the world
+    origin_xyz: np.ndarray  # (n, 3) m, joint position in the parent frame
+    origin_rotation: np.ndarray  # (n, 3, 3), fixed rotation RPY(origin_rpy)
+    axis: np.ndarray  # (n, 3), unit joint axis in the joint frame
+    origin_rpy: np.ndarray  # (n, 3) rad, as written in the file (for MJCF export)
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.origin_xyz.shape[0])
+
+    @property
+    def n_dof(self) -> int:
+        """Dimension of q = [p; phi; theta]: 6 + n."""
+        return 6 + self.n_joints
+
+    @property
+    def n_inputs(self) -> int:
+        """Dimension of u = [T; tau_phi; tau_theta]: 4 + n."""
+        return 4 + self.n_joints
+
+
+def paper_model() -> tuple[ArmModel, PhysicalParams]:
+    """The seed paper's arm (Table I), shipped as ``rise_jax/data/paper_arm.toml``."""
+    with resources.as_file(resources.files("rise_jax.data") / PAPER_MODEL_FILE) as path:
+        return load_model(path)
+
+
+def load_model(path) -> tuple[ArmModel, PhysicalParams]:
+    """Read and validate a model file; raises one ``ValueError`` naming file, joint, field."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read model file ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML ({exc})") from None
+    return parse_model(doc, source=str(path))
+
+
+_TOP_KEYS = {"gravity", "base", "joints", "name"}
+_BASE_KEYS = {"mass", "inertia"}
+_JOINT_KEYS = {"origin_xyz", "origin_rpy", "axis", "mass", "com", "inertia"}
+
+
+def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalParams]:
+    """Validate a parsed model document (the TOML as a dict)."""
+
+    def fail(where, field, msg):
+        raise ValueError(f"{source}: {where}: field '{field}': {msg}")
+
+    _reject_unknown(doc, _TOP_KEYS, lambda k: fail("top level", k, "unknown key"))
+    gravity = _number(doc.get("gravity", 9.81), lambda m: fail("top level", "gravity", m))
+    if gravity < 0:
+        fail("top level", "gravity", f"must be >= 0 (magnitude along -z), got {gravity}")
+
+    base = doc.get("base")
+    if not isinstance(base, dict):
+        fail("top level", "base", "missing [base] table")
+    _reject_unknown(base, _BASE_KEYS, lambda k: fail("base", k, "unknown key"))
+    base_mass = _mass(base, lambda f, m: fail("base", f, m))
+    base_inertia = _inertia(base, lambda f, m: fail("base", f, m))
+
+    joints = doc.get("joints", [])
+    if not isinstance(joints, list):
+        fail("top level", "joints", "must be an array of tables [[joints]]")
+    xyz, rpy, axes, masses, coms, inertias = [], [], [], [], [], []
+    for i, joint in enumerate(joints, start=1):
+        where = f"joint {i}"
+
+        def jfail(f, m, where=where):
+            fail(where, f, m)
+
+        if not isinstance(joint, dict):
+            jfail("joints", "must be a table")
+        _reject_unknown(joint, _JOINT_KEYS, lambda k: jfail(k, "unknown key"))
+        xyz.append(_vector(joint, "origin_xyz", jfail, default=(0.0, 0.0, 0.0)))
+        rpy.append(_vector(joint, "origin_rpy", jfail, default=(0.0, 0.0, 0.0)))
+        axis = _vector(joint, "axis", jfail)
+        norm = float(np.linalg.norm(axis))
+        if norm < 1e-12:
+            jfail("axis", "must be a non-zero vector")
+        axes.append(axis / norm)
+        masses.append(_mass(joint, jfail))
+        coms.append(_vector(joint, "com", jfail, default=(0.0, 0.0, 0.0)))
+        inertias.append(_inertia(joint, jfail))
+
+    n = len(joints)
+    total = base_mass + sum(masses)
+    if total <= 0:
+        fail("top level", "mass", "total mass must be positive")
+    model = ArmModel(
+        name=str(doc.get("name", Path(source).stem)),
+        gravity=gravity,
+        origin_xyz=np.array(xyz, dtype=np.float64).reshape(n, 3),
+        origin_rotation=np.array([_rpy_matrix(r) for r in rpy], dtype=np.float64).reshape(n, 3, 3),
+        axis=np.array(axes, dtype=np.float64).reshape(n, 3),
+        origin_rpy=np.array(rpy, dtype=np.float64).reshape(n, 3),
+    )
+    params = PhysicalParams(
+        base_mass=jnp.asarray(base_mass),
+        base_inertia=jnp.asarray(base_inertia),
+        link_mass=jnp.asarray(np.array(masses, dtype=np.float64).reshape(n)),
+        link_inertia=jnp.asarray(np.array(inertias, dtype=np.float64).reshape(n, 3, 3)),
+        link_com=jnp.asarray(np.array(coms, dtype=np.float64).reshape(n, 3)),
+    )
+    return model, params
+
+
+def _reject_unknown(table, allowed, on_unknown):
+    for key in table:
+        if key not in allowed:
+            on_unknown(key)
+
+
+def _number(value, on_error) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        on_error(f"must be a number, got {value!r}")
+    if not math.isfinite(value):
+        on_error(f"must be finite, got {value!r}")
+    return float(value)
+
+
+def _vector(table, field, fail, default=None) -> np.ndarray:
+    if field not in table:
+        if default is None:
+            fail(field, "missing")
+        return np.array(default, dtype=np.float64)
+    value = table[field]
+    if not isinstance(value, list) or len(value) != 3:
+        fail(field, f"must be a list of 3 numbers, got {value!r}")
+    return np.array([_number(v, lambda m: fail(field, m)) for v in value], dtype=np.float64)
+
+
+def _mass(table, fail) -> float:
+    if "mass" not in table:
+        fail("mass", "missing")
+    mass = _number(table["mass"], lambda m: fail("mass", m))
+    if mass < 0:
+        fail("mass", f"must be >= 0, got {mass}")
+    return mass
+
+
+def _inertia(table, fail) -> np.ndarray:
+    """3 numbers (principal moments) or a 3x3 matrix; symmetric PSD, triangle inequality."""
+    if "inertia" not in table:
+        fail("inertia", "missing")
+    value = table["inertia"]
+    if isinstance(value, list) and len(value) == 3 and all(not isinstance(v, list) for v in value):
+        diag = [_number(v, lambda m: fail("inertia", m)) for v in value]
+        inertia = np.diag(diag)
+    elif isinstance(value, list) and len(value) == 3 and all(isinstance(r, list) and len(r) == 3 for r in value):
+        inertia = np.array([[_number(v, lambda m: fail("inertia", m)) for v in row] for row in value])
+    else:
+        fail("inertia", f"must be 3 numbers (diagonal) or a 3x3 matrix, got {value!r}")
+    check_inertia(inertia, lambda m: fail("inertia", m))
+    return inertia
+
+
+def check_inertia(inertia: np.ndarray, fail) -> None:
+    """Physical inertia: symmetric, PSD, principal moments obey the triangle inequality."""
+    scale = max(float(np.max(np.abs(inertia))), 1e-300)
+    tol = 1e-9 * scale
+    if np.max(np.abs(inertia - inertia.T)) > tol:
+        fail("must be symmetric")
+    moments = np.linalg.eigvalsh(0.5 * (inertia + inertia.T))
+    if moments[0] < -tol:
+        fail(f"must be positive semi-definite (principal moments {moments.tolist()})")
+    a, b, c = moments
+    if a + b < c - tol:
+        fail(f"principal moments {moments.tolist()} violate the triangle inequality I1 + I2 >= I3")
+
+
+def _rpy_matrix(rpy) -> np.ndarray:
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx

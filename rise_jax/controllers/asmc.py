@@ -1,0 +1,48 @@
+"""Adaptive sliding mode control (ASMC), our reconstruction of the paper's baseline [20].
+
+The cited paper is not in our sources; this is the documented reconstruction (README,
+"Comparison controllers"), on the same q_u / q_f channels as RISE:
+    e = q - q_d,  s = e' + Lambda e,  q_r' = q_d' - Lambda e,  q_r'' = q_d'' - Lambda e'
+    force = M_hat q_r'' + C_hat + Delta_hat - A s - K sgn(s),   Delta_hat' = -Gamma s
+and the input is B_hat^{-1} force. The adaptation integrates the sliding variable, so it
+cancels a constant or slowly varying disturbance only -- the paper's point against it.
+For q_u the same law gives the virtual input, mapped to roll/pitch through eq. (9).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from rise_jax.controllers.cascade import ChannelLaw, ControlSettings, LawOutput, make_cascade
+
+
+class AsmcState(NamedTuple):
+    disturbance_estimate: jnp.ndarray  # (k,) Delta_hat, generalised force of the channel
+
+
+def _asmc_law(sub: str) -> ChannelLaw:
+    lam, a, k, gamma = f"Lambda_{sub}", f"A_{sub}", f"K_{sub}", f"Gamma_{sub}"
+
+    def sliding(gains, ch):
+        return -(ch.e1_dot + gains[lam] * ch.e1)  # s = e' + Lambda e with e = q - q_d
+
+    def init(gains, ch):
+        return AsmcState(disturbance_estimate=jnp.zeros_like(ch.q))
+
+    def output(gains, state, ch, sign):
+        s = sliding(gains, ch)
+        accel = ch.qdd_d + gains[lam] * ch.e1_dot  # q_r''
+        force = state.disturbance_estimate - gains[a] * s - gains[k] * sign(s)
+        return LawOutput(accel=accel, force_extra=force, input_extra=jnp.zeros_like(accel))
+
+    def update(gains, state, ch, applied, sign, dt):
+        s = sliding(gains, ch)
+        return AsmcState(state.disturbance_estimate - dt * gains[gamma] * s)
+
+    return ChannelLaw(init=init, output=output, update=update)
+
+
+def asmc_controller(model, settings: ControlSettings = ControlSettings()):
+    return make_cascade("asmc", model, settings, _asmc_law("u"), _asmc_law("f"))

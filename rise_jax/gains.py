@@ -1,0 +1,158 @@
+"""Controller gains: one JSON file format for every controller, read, written and validated.
+
+A gains file is ``{"controller": "rise", "K_up": [6, 6], ..., "rho_u": 0.1}``: every
+matrix gain is diagonal and stored as its diagonal. Entries belong to the
+underactuated channels u = (x, y) (length 2), the fully actuated channels
+f = (z, roll, pitch, yaw, joint1..n) (length 4 + n), or are scalars. In memory the
+gains are a dict of arrays -- a pytree, so the tuner differentiates and vmaps it.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from importlib import resources
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+# Which channel group each gain belongs to: "u" (2), "f" (4 + n) or "scalar".
+GAIN_SPECS: dict[str, dict[str, str]] = {
+    "rise": {
+        "K_up": "u", "K_ud": "u", "K_u": "u", "rho_u": "scalar",
+        "Lambda_u1": "u", "Lambda_u2": "u", "Lambda_u3": "u",
+        "K_fp": "f", "K_fd": "f", "K_f": "f", "rho_f": "scalar",
+        "Lambda_f1": "f", "Lambda_f2": "f", "Lambda_f3": "f",
+    },
+    "dob": {
+        "K_up": "u", "K_ud": "u", "eps_u": "u", "limit_u": "u",
+        "K_fp": "f", "K_fd": "f", "eps_f": "f", "limit_f": "f",
+    },
+    "asmc": {
+        "Lambda_u": "u", "A_u": "u", "K_u": "u", "Gamma_u": "u",
+        "Lambda_f": "f", "A_f": "f", "K_f": "f", "Gamma_f": "f",
+    },
+}  # fmt: skip
+
+CONTROLLERS = tuple(GAIN_SPECS)
+DEFAULT_FILES = {"rise": "rise_table1.json", "dob": "dob.json", "asmc": "asmc.json"}
+PAPER_JOINTS = 2  # the shipped files are written for the paper's 2-joint arm
+
+
+class GainsError(ValueError):
+    """A gains file or dict that cannot be used; the message says what and how to fix it."""
+
+
+def channel_names(n_joints: int) -> dict[str, list[str]]:
+    return {
+        "u": ["x", "y"],
+        "f": ["z", "roll", "pitch", "yaw"] + [f"joint{i + 1}" for i in range(n_joints)],
+    }
+
+
+def validate_gains(controller: str, raw: dict, n_joints: int, source: str = "<gains>") -> dict:
+    """Check names, lengths and positivity; return a dict of float64 numpy arrays."""
+    if controller not in GAIN_SPECS:
+        raise GainsError(f"{source}: unknown controller {controller!r}; choose one of {', '.join(CONTROLLERS)}")
+    spec = GAIN_SPECS[controller]
+    missing = [k for k in spec if k not in raw]
+    if missing:
+        raise GainsError(f"{source}: {controller} gains missing entries: {', '.join(missing)}")
+    unknown = [k for k in raw if k not in spec and k != "controller"]
+    if unknown:
+        raise GainsError(f"{source}: unknown entries for {controller}: {', '.join(unknown)}")
+    sizes = {"u": 2, "f": 4 + n_joints}
+    gains = {}
+    for name, group in spec.items():
+        try:
+            value = np.asarray(raw[name], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise GainsError(f"{source}: entry {name} must be numbers, got {raw[name]!r}") from None
+        if group == "scalar":
+            if value.ndim != 0:
+                raise GainsError(f"{source}: entry {name} must be a single number, got {raw[name]!r}")
+        elif value.shape != (sizes[group],):
+            raise GainsError(
+                f"{source}: entry {name} must have {sizes[group]} entries "
+                f"({', '.join(channel_names(n_joints)[group])}), got {value.size}"
+            )
+        if not np.all(np.isfinite(value)) or np.any(value <= 0):
+            raise GainsError(f"{source}: entry {name} must be positive and finite, got {value.tolist()}")
+        gains[name] = value
+    return gains
+
+
+def theorem2_violations(controller: str, gains: dict, n_joints: int) -> list[str]:
+    """Channels where Theorem 2's 2 Lambda_2 > I fails (RISE only), e.g. ['f:joint1']."""
+    if controller != "rise":
+        return []
+    names = channel_names(n_joints)
+    bad = []
+    for group, key in (("u", "Lambda_u2"), ("f", "Lambda_f2")):
+        for channel, value in zip(names[group], np.asarray(gains[key])):
+            if not 2.0 * value > 1.0:
+                bad.append(f"{key}[{channel}]={value:g}")
+    return bad
+
+
+def warn_theorem2(controller: str, gains: dict, n_joints: int) -> None:
+    bad = theorem2_violations(controller, gains, n_joints)
+    if bad:
+        warnings.warn(
+            "gains violate Theorem 2's condition 2*Lambda_2 > 1 on: " + ", ".join(bad),
+            stacklevel=3,
+        )
+
+
+def load_gains(path, n_joints: int, controller: str | None = None, warn: bool = True) -> tuple[str, dict]:
+    """Read a gains file -> (controller, gains as jnp arrays). Raises GainsError."""
+    path = Path(path)
+    try:
+        raw = json.loads(path.read_text())
+    except OSError as exc:
+        raise GainsError(f"{path}: cannot read gains file ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise GainsError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(raw, dict):
+        raise GainsError(f"{path}: a gains file is a JSON object of named entries")
+    file_controller = raw.get("controller", controller)
+    if file_controller is None:
+        raise GainsError(f"{path}: missing entry 'controller' (one of {', '.join(CONTROLLERS)})")
+    if controller is not None and file_controller != controller:
+        raise GainsError(f"{path}: gains are for {file_controller!r}, but controller {controller!r} was asked for")
+    gains = validate_gains(file_controller, raw, n_joints, source=str(path))
+    if warn:
+        warn_theorem2(file_controller, gains, n_joints)
+    return file_controller, {k: jnp.asarray(v) for k, v in gains.items()}
+
+
+def save_gains(path, controller: str, gains: dict) -> None:
+    """Write gains in the format :func:`load_gains` reads."""
+    doc = {"controller": controller}
+    for name in GAIN_SPECS[controller]:
+        value = np.asarray(gains[name], dtype=np.float64)
+        doc[name] = float(value) if value.ndim == 0 else [float(v) for v in value]
+    Path(path).write_text(json.dumps(doc, indent=2) + "\n")
+
+
+def default_gains(controller: str, n_joints: int = PAPER_JOINTS, warn: bool = False) -> dict:
+    """The shipped gains (RISE: Table I) adapted to an arm of ``n_joints`` joints.
+
+    The files are written for 2 joints; for another arm the last joint's entry is
+    repeated for extra joints (or joints are dropped), which is a starting point only.
+    """
+    if controller not in DEFAULT_FILES:
+        raise GainsError(f"unknown controller {controller!r}; choose one of {', '.join(CONTROLLERS)}")
+    text = (resources.files("rise_jax.data") / "gains" / DEFAULT_FILES[controller]).read_text()
+    raw = json.loads(text)
+    spec = GAIN_SPECS[controller]
+    for name, group in spec.items():
+        if group == "f":
+            base = list(raw[name])[:4]
+            joints = list(raw[name])[4:]
+            raw[name] = base + [joints[min(i, len(joints) - 1)] for i in range(n_joints)]
+    gains = validate_gains(controller, raw, n_joints, source=DEFAULT_FILES[controller])
+    if warn:
+        warn_theorem2(controller, gains, n_joints)
+    return {k: jnp.asarray(v) for k, v in gains.items()}

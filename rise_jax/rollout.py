@@ -1,0 +1,233 @@
+"""Closed-loop simulation: the true plant under a controller, one ``lax.scan`` over the horizon.
+
+Plant: eq. (1) with the TRUE parameters and the disturbance, integrated by fixed-step RK4
+(step ``dt``). Controller: evaluated once per control period (``control_every`` plant
+steps) with the NOMINAL parameters; zero-order hold in between.
+
+A rollout is a pure function ``run(true_params, nominal_params, gains, scenario)``, so
+Monte Carlo vmaps it over parameter draws and the tuner differentiates it w.r.t. gains.
+Failure (NaN/Inf, |roll| or |pitch| >= pi/2 -- Assumption 1 --, T <= 0 -- Assumption 2)
+is detected inside the scan: the state freezes at the last good step and the result
+carries a status code and the step of failure; nothing raises inside jit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from rise_jax.controllers import ControlSettings, make_controller
+from rise_jax.decoupled import decoupled_form
+from rise_jax.dynamics import forward_dynamics
+from rise_jax.kinematics import system_com
+
+STATUS_NAMES = ("ok", "nan", "attitude-limit", "nonpositive-thrust")
+OK, NAN, ATTITUDE_LIMIT, NONPOSITIVE_THRUST = range(4)
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Static settings of a rollout (hashable; resolved before tracing)."""
+
+    duration: float = 15.0  # s
+    dt: float = 1e-3  # s, RK4 step of the plant
+    control_every: int = 1  # plant steps per control period
+    final_window: float = 5.0  # s, window of the final_rms_* metrics
+    record: bool = True  # keep the trajectory (False: metrics only, for large batches)
+    control: ControlSettings = field(default_factory=ControlSettings)
+
+    def __post_init__(self):
+        if not self.dt > 0 or not self.duration > 0:
+            raise ValueError("dt and duration must be positive")
+        if int(self.control_every) != self.control_every or self.control_every < 1:
+            raise ValueError(f"control_every must be a positive integer, got {self.control_every}")
+        if self.n_steps < 1:
+            raise ValueError(f"duration {self.duration} s is shorter than one control period")
+        if not math.isclose(self.control.dt, self.control_period, rel_tol=1e-9):
+            object.__setattr__(self, "control", _replace(self.control, dt=self.control_period))
+
+    @property
+    def control_period(self) -> float:
+        return self.dt * self.control_every
+
+    @property
+    def n_steps(self) -> int:
+        """Number of control periods in the horizon."""
+        return int(round(self.duration / self.control_period))
+
+
+def _replace(settings: ControlSettings, **changes) -> ControlSettings:
+    values = {k: getattr(settings, k) for k in settings.__dataclass_fields__}
+    values.update(changes)
+    return ControlSettings(**values)
+
+
+class Metrics(NamedTuple):
+    """Per-rollout results (arrays, so they vmap). Errors: actual - desired."""
+
+    status: jnp.ndarray  # () int32, index into STATUS_NAMES
+    failure_step: jnp.ndarray  # () int32, control step of failure, -1 if none
+    rms_position_error: jnp.ndarray  # (3,) m, whole-system CoM vs p_d
+    rms_base_position_error: jnp.ndarray  # (3,) m, base vs p_d
+    rms_attitude_error: jnp.ndarray  # (3,) rad, phi vs phi_d (roll/pitch_d from eq. (9))
+    rms_joint_error: jnp.ndarray  # (n,) rad
+    final_rms_position_error: jnp.ndarray  # (3,) over the final window
+    final_rms_base_position_error: jnp.ndarray  # (3,)
+    final_rms_attitude_error: jnp.ndarray  # (3,)
+    final_rms_joint_error: jnp.ndarray  # (n,)
+    max_abs_position_error: jnp.ndarray  # (3,) m
+    min_thrust: jnp.ndarray  # () N
+    max_thrust: jnp.ndarray  # () N
+    tracking_cost: jnp.ndarray  # () time integral of the squared CoM, attitude and joint errors
+
+
+class Trajectory(NamedTuple):
+    """Recorded signals, one row per control step (S steps)."""
+
+    t: jnp.ndarray  # (S,) s
+    q: jnp.ndarray  # (S, 6 + n)
+    qd: jnp.ndarray  # (S, 6 + n)
+    u: jnp.ndarray  # (S, 4 + n) applied input [T; tau_phi; tau_theta]
+    com: jnp.ndarray  # (S, 3) true CoM of the whole system
+    com_desired: jnp.ndarray  # (S, 3) p_d
+    q_f_desired: jnp.ndarray  # (S, 4 + n) [z_d; roll_d; pitch_d; yaw_d; theta_d]
+    com_estimate: jnp.ndarray  # (S, 3) the controller's CoM estimate (nominal model)
+
+
+class RolloutResult(NamedTuple):
+    metrics: Metrics
+    trajectory: Trajectory | None
+
+
+class _Sums(NamedTuple):
+    squares: jnp.ndarray  # (3 + 3 + 3 + n,) position, base, attitude, joints
+    final_squares: jnp.ndarray
+    count: jnp.ndarray
+    final_count: jnp.ndarray
+    max_abs_position: jnp.ndarray  # (3,)
+    min_thrust: jnp.ndarray
+    max_thrust: jnp.ndarray
+
+
+def initial_state(model, params, scenario, t0=0.0):
+    """The true system at rest on the reference: CoM at p_d(0), level, arm at theta_d(0).
+
+    Velocities from the reference: p_c' = p_d'(0), theta' = theta_d'(0), yaw' = yaw_d'(0),
+    roll' = pitch' = 0 (the base velocity follows from p' = p_c' + S r').
+    """
+    ref, ref_dot = scenario.reference.derivatives(jnp.asarray(t0, params.base_mass.dtype), order=1)
+    dtype = ref.dtype
+    zero = jnp.zeros((), dtype)
+    r = jnp.concatenate([jnp.stack([zero, zero, ref[3]]), ref[4:]])
+    r_dot = jnp.concatenate([jnp.stack([zero, zero, ref_dot[3]]), ref_dot[4:]])
+    q_origin = jnp.concatenate([jnp.zeros(3, dtype), r])
+    offset = system_com(model, params, q_origin)  # p_c - p
+    q = jnp.concatenate([ref[:3] - offset, r])
+    S = decoupled_form(model, params, q, jnp.zeros_like(q)).S
+    qd = jnp.concatenate([ref_dot[:3] + S @ r_dot, r_dot])
+    return q, qd
+
+
+def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
+    """Build ``run(true_params, nominal_params, gains, scenario) -> RolloutResult`` (not jitted)."""
+    ctrl = make_controller(controller, model, settings.control)
+    dt, substeps, period = settings.dt, settings.control_every, settings.control_period
+    n_steps = settings.n_steps
+    final_start = settings.duration - settings.final_window
+    n = model.n_joints
+
+    def plant_step(true_params, q, qd, u, t, disturbance):
+        def deriv(x, tau):
+            qq, vv = x[: model.n_dof], x[model.n_dof :]
+            return jnp.concatenate([vv, forward_dynamics(model, true_params, qq, vv, u, disturbance(tau))])
+
+        x = jnp.concatenate([q, qd])
+        for i in range(substeps):
+            tau = t + i * dt
+            k1 = deriv(x, tau)
+            k2 = deriv(x + 0.5 * dt * k1, tau + 0.5 * dt)
+            k3 = deriv(x + 0.5 * dt * k2, tau + 0.5 * dt)
+            k4 = deriv(x + dt * k3, tau + dt)
+            x = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return x[: model.n_dof], x[model.n_dof :]
+
+    def run(true_params, nominal_params, gains, scenario):
+        dtype = true_params.base_mass.dtype
+        q0, qd0 = initial_state(model, true_params, scenario)
+        cstate0 = ctrl.init(gains, nominal_params, jnp.zeros((), dtype), q0, qd0, scenario.reference)
+        n_err = 9 + n
+        sums0 = _Sums(
+            squares=jnp.zeros(n_err, dtype),
+            final_squares=jnp.zeros(n_err, dtype),
+            count=jnp.zeros((), dtype),
+            final_count=jnp.zeros((), dtype),
+            max_abs_position=jnp.zeros(3, dtype),
+            min_thrust=jnp.full((), jnp.inf, dtype),
+            max_thrust=jnp.full((), -jnp.inf, dtype),
+        )
+        carry0 = (q0, qd0, cstate0, jnp.int32(OK), jnp.int32(-1), sums0)
+
+        def body(carry, k):
+            q, qd, cstate, status, fail_step, sums = carry
+            t = k.astype(dtype) * period
+            u, cstate_next, log = ctrl.step(gains, nominal_params, cstate, t, q, qd, scenario.reference)
+            q_next, qd_next = plant_step(true_params, q, qd, u, t, scenario.disturbance)
+
+            # Errors at this step (state before integration, the input computed from it).
+            com = system_com(model, true_params, q)
+            com_d = scenario.reference(t)[:3]
+            err = jnp.concatenate([com - com_d, q[:3] - com_d, q[3:6] - log.q_f_desired[1:4], q[6:] - log.q_f_desired[4:]])
+
+            ok = status == OK
+            new_status = _failure_code(q_next, qd_next, u)
+            failing = ok & (new_status != OK)
+            live = ok & ~failing
+            weight = live.astype(dtype)
+            in_final = weight * (t >= final_start - 0.5 * period).astype(dtype)
+            sums = _Sums(
+                squares=sums.squares + weight * err**2,
+                final_squares=sums.final_squares + in_final * err**2,
+                count=sums.count + weight,
+                final_count=sums.final_count + in_final,
+                max_abs_position=jnp.where(live, jnp.maximum(sums.max_abs_position, jnp.abs(err[:3])), sums.max_abs_position),
+                min_thrust=jnp.where(live, jnp.minimum(sums.min_thrust, u[0]), sums.min_thrust),
+                max_thrust=jnp.where(live, jnp.maximum(sums.max_thrust, u[0]), sums.max_thrust),
+            )
+            keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(live, a, b), new, old)  # noqa: E731
+            q_out, qd_out = keep(q_next, q), keep(qd_next, qd)
+            cstate_out = keep(cstate_next, cstate)
+            status = jnp.where(failing, new_status, status)
+            fail_step = jnp.where(failing, k, fail_step)
+            record = None
+            if settings.record:
+                record = Trajectory(t, q, qd, u, com, com_d, log.q_f_desired, log.com_estimate)
+            return (q_out, qd_out, cstate_out, status, fail_step, sums), record
+
+        (_, _, _, status, fail_step, sums), trajectory = jax.lax.scan(body, carry0, jnp.arange(n_steps, dtype=jnp.int32))
+        return RolloutResult(_metrics(sums, status, fail_step, n, period), trajectory)
+
+    return run
+
+
+def _failure_code(q, qd, u):
+    finite = jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(qd)) & jnp.all(jnp.isfinite(u))
+    tilted = (jnp.abs(q[3]) >= jnp.pi / 2) | (jnp.abs(q[4]) >= jnp.pi / 2)
+    return jnp.where(
+        ~finite, NAN, jnp.where(u[0] <= 0, NONPOSITIVE_THRUST, jnp.where(tilted, ATTITUDE_LIMIT, OK))
+    ).astype(jnp.int32)
+
+
+def _metrics(sums: _Sums, status, fail_step, n, period) -> Metrics:
+    rms = jnp.sqrt(sums.squares / jnp.maximum(sums.count, 1.0))
+    final = jnp.sqrt(sums.final_squares / jnp.maximum(sums.final_count, 1.0))
+    parts = lambda v: (v[:3], v[3:6], v[6:9], v[9 : 9 + n])  # noqa: E731
+    cost = period * (jnp.sum(sums.squares[:3]) + jnp.sum(sums.squares[6:]))
+    return Metrics(status, fail_step, *parts(rms), *parts(final), sums.max_abs_position, sums.min_thrust, sums.max_thrust, cost)
+
+
+def status_name(code) -> str:
+    return STATUS_NAMES[int(code)]

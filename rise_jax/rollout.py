@@ -231,3 +231,28 @@ def _metrics(sums: _Sums, status, fail_step, n, period) -> Metrics:
 
 def status_name(code) -> str:
     return STATUS_NAMES[int(code)]
+
+
+def metrics_to_dict(metrics: Metrics) -> dict:
+    """metrics.json schema (README, "Outputs"): plain floats and lists, units in the names."""
+    import numpy as np
+
+    def vec(x):
+        return [float(v) for v in np.asarray(x).ravel()]
+
+    return {
+        "status": status_name(metrics.status),
+        "failure_step": int(metrics.failure_step),
+        "rms_position_error_m": vec(metrics.rms_position_error),
+        "rms_base_position_error_m": vec(metrics.rms_base_position_error),
+        "rms_attitude_error_rad": vec(metrics.rms_attitude_error),
+        "rms_joint_error_rad": vec(metrics.rms_joint_error),
+        "final_rms_position_error_m": vec(metrics.final_rms_position_error),
+        "final_rms_base_position_error_m": vec(metrics.final_rms_base_position_error),
+        "final_rms_attitude_error_rad": vec(metrics.final_rms_attitude_error),
+        "final_rms_joint_error_rad": vec(metrics.final_rms_joint_error),
+        "max_abs_position_error_m": vec(metrics.max_abs_position_error),
+        "min_thrust_N": float(metrics.min_thrust),
+        "max_thrust_N": float(metrics.max_thrust),
+        "tracking_cost": float(metrics.tracking_cost),
+    }

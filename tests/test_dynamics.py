@@ -234,18 +234,21 @@ def test_disturbance_split(decoupled_results):
         return  # S = 0 without an arm: both splits coincide
     scale = np.max(np.abs(r["qdd"][:, 3:]))
     assert np.max(np.abs(r["r_paper"] - r["qdd"][:, 3:])) > 1e-3 * scale
-    assert np.max(np.abs(r["pc_paper"] - r["pc_dd"])) > 1e-3 * np.max(np.abs(r["pc_dd"]))
+    # Delta_t = [I S] Delta is off by S Delta[3:] / m_L: small (Delta[3:] is small here) but
+    # 1e5 times the tolerance the correct split meets.
+    assert np.max(np.abs(r["pc_paper"] - r["pc_dd"])) > 1e-6 * np.max(np.abs(r["pc_dd"]))
 
 
 def test_5b_input_matrix(decoupled_results):
     """(5b) with B_f acting on u_bar = [b3^T R b3 T; tau] equals (4b) / the EoM; the printed B_f does not."""
     name, r, (q, qd, u, delta) = decoupled_results
-    scale = np.max(np.abs(r["lhs_f"]))
-    assert_close(r["rhs_5b"], r["lhs_f"], 1e-10, scale=scale)
+    assert_close(r["rhs_5b"], r["lhs_f"], 1e-10)
     if name == "no_arm":
         return  # S = 0: the lower-left block vanishes either way
-    # States are tilted (roll/pitch up to 1.3 rad): the printed form is off by S^T R b3 T (b3^T R b3 - 1).
-    err = np.max(np.abs(r["rhs_5b_printed"] - r["lhs_f"]), axis=1)
+    # States are tilted (roll/pitch up to 1.3 rad): the printed form is off by S^T R b3 T (b3^T R b3 - 1)
+    # in the rotational rows (the first row, m_L (p_c,z'' + g), is the same in both).
+    scale = np.max(np.abs(r["lhs_f"][:, 1:]))
+    err = np.max(np.abs(r["rhs_5b_printed"] - r["lhs_f"])[:, 1:], axis=1)
     assert np.max(err) > 1e-2 * scale
     assert np.median(err) > 1e-6 * scale
 
@@ -260,7 +263,9 @@ def test_5b_printed_form_agrees_when_level(paper):
     r = decoupled_check(model, params, q, qd, u, delta)
     assert_close(r["rhs_5b_printed"], r["lhs_f"], 1e-10)
     tilted = decoupled_check(model, params, q.at[3].set(0.5), qd, u, delta)
-    assert np.max(np.abs(tilted["rhs_5b_printed"] - tilted["lhs_f"])) > 1e-2 * np.max(np.abs(tilted["lhs_f"]))
+    assert_close(tilted["rhs_5b"], tilted["lhs_f"], 1e-10)
+    err = np.max(np.abs(tilted["rhs_5b_printed"] - tilted["lhs_f"])[1:])
+    assert err > 1e-2 * np.max(np.abs(tilted["lhs_f"][1:]))
 
 
 @pytest.mark.parametrize("name", ARMS)

@@ -53,7 +53,7 @@ def channel_names(n_joints: int) -> dict[str, list[str]]:
 
 def validate_gains(controller: str, raw: dict, n_joints: int, source: str = "<gains>") -> dict:
     """Check names, lengths and positivity; return a dict of float64 numpy arrays."""
-    if controller not in GAIN_SPECS:
+    if not isinstance(controller, str) or controller not in GAIN_SPECS:
         raise GainsError(f"{source}: unknown controller {controller!r}; choose one of {', '.join(CONTROLLERS)}")
     spec = GAIN_SPECS[controller]
     missing = [k for k in spec if k not in raw]
@@ -65,6 +65,8 @@ def validate_gains(controller: str, raw: dict, n_joints: int, source: str = "<ga
     sizes = {"u": 2, "f": 4 + n_joints}
     gains = {}
     for name, group in spec.items():
+        if not _numeric(raw[name]):
+            raise GainsError(f"{source}: entry {name} must be numbers, got {raw[name]!r}")
         try:
             value = np.asarray(raw[name], dtype=np.float64)
         except (TypeError, ValueError):
@@ -83,8 +85,19 @@ def validate_gains(controller: str, raw: dict, n_joints: int, source: str = "<ga
     return gains
 
 
+def _numeric(value) -> bool:
+    """Numbers, lists of numbers or numeric arrays -- not booleans or strings (JSON typos)."""
+    if isinstance(value, list):
+        return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    if isinstance(value, (bool, str)) or value is None:
+        return False
+    if isinstance(value, (int, float)):
+        return True
+    return np.asarray(value).dtype.kind in "fiu"
+
+
 def theorem2_violations(controller: str, gains: dict, n_joints: int) -> list[str]:
-    """Channels where Theorem 2's 2 Lambda_2 > I fails (RISE only), e.g. ['f:joint1']."""
+    """Entries where Theorem 2's 2 Lambda_2 > I fails (RISE only), e.g. ['Lambda_f2[joint1]=0.1']."""
     if controller != "rise":
         return []
     names = channel_names(n_joints)
@@ -112,6 +125,8 @@ def load_gains(path, n_joints: int, controller: str | None = None, warn: bool = 
         raw = json.loads(path.read_text())
     except OSError as exc:
         raise GainsError(f"{path}: cannot read gains file ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise GainsError(f"{path}: not a UTF-8 text file") from None
     except json.JSONDecodeError as exc:
         raise GainsError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
     if not isinstance(raw, dict):
@@ -129,6 +144,8 @@ def load_gains(path, n_joints: int, controller: str | None = None, warn: bool = 
 
 def save_gains(path, controller: str, gains: dict) -> None:
     """Write gains in the format :func:`load_gains` reads."""
+    if controller not in GAIN_SPECS:
+        raise GainsError(f"unknown controller {controller!r}; choose one of {', '.join(CONTROLLERS)}")
     doc = {"controller": controller}
     for name in GAIN_SPECS[controller]:
         value = np.asarray(gains[name], dtype=np.float64)
@@ -142,6 +159,8 @@ def default_gains(controller: str, n_joints: int = PAPER_JOINTS, warn: bool = Fa
     The files are written for 2 joints; for another arm the last joint's entry is
     repeated for extra joints (or joints are dropped), which is a starting point only.
     """
+    if isinstance(n_joints, bool) or not isinstance(n_joints, int) or n_joints < 0:
+        raise GainsError(f"n_joints must be a non-negative integer, got {n_joints!r}")
     if controller not in DEFAULT_FILES:
         raise GainsError(f"unknown controller {controller!r}; choose one of {', '.join(CONTROLLERS)}")
     text = (resources.files("rise_jax.data") / "gains" / DEFAULT_FILES[controller]).read_text()

@@ -43,8 +43,13 @@ class ControlSettings:
     sign_eps: float = 1e-2  # smoothing width of the smooth sign (units of the signal)
     filter_wn: float = 100.0  # rad/s, natural frequency of the roll/pitch command filter
     filter_zeta: float = 1.0  # damping ratio of the command filter
+    # Desired roll/pitch fed to the attitude channels: "filtered" = the filter's x1 (lags
+    # eq. (9) by ~2 zeta / wn), "raw" = eq. (9) itself, the filter giving only x2 and x2'.
+    attitude_reference: str = "raw"
 
     def __post_init__(self):
+        if self.attitude_reference not in ("filtered", "raw"):
+            raise ValueError(f"attitude_reference must be 'filtered' or 'raw', got {self.attitude_reference!r}")
         if self.sign not in ("exact", "smooth"):
             raise ValueError(f"sign must be 'exact' or 'smooth', got {self.sign!r}")
         for name in ("dt", "sign_eps", "filter_wn", "filter_zeta"):
@@ -169,6 +174,7 @@ def make_cascade(name: str, model, settings: ControlSettings, law_u: ChannelLaw,
     sign = make_sign(settings)
     filt_a, filt_b = (jnp.asarray(x) for x in command_filter_matrices(settings))
     wn, zeta = settings.filter_wn, settings.filter_zeta
+    use_raw = settings.attitude_reference == "raw"
 
     def channels(nominal, t, q, qd, reference, attitude, attitude_rate, attitude_acc):
         form = decoupled_form(model, nominal, q, qd)
@@ -221,6 +227,8 @@ def make_cascade(name: str, model, settings: ControlSettings, law_u: ChannelLaw,
         u_u, thrust_bar, attitude_raw = raw_attitude(gains, state, form, u_ch, f_ch, q)
         attitude_acc = -2.0 * zeta * wn * state.attitude_rate - wn**2 * (state.attitude - attitude_raw)
         f_ch = f_ch._replace(qdd_d=f_ch.qdd_d.at[1:3].set(attitude_acc))
+        if use_raw:
+            f_ch = f_ch._replace(q_d=f_ch.q_d.at[1:3].set(attitude_raw))
         u_bar = inverse_dynamics(f_ch, law_f.output(gains, state.law_f, f_ch, sign))
         vertical = form.thrust_direction[2]  # b3^T R b3
         u = jnp.concatenate([u_bar[:1] / vertical, u_bar[1:]])

@@ -1,0 +1,69 @@
+"""rise-jax CLI: outputs of simulate, and one-line exit-2 errors on bad input."""
+
+import json
+
+import pytest
+
+from rise_jax.cli import main
+
+
+def _run(argv, capsys):
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse errors
+        code = exc.code
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_simulate_writes_metrics_trajectory_and_plot(tmp_path, capsys):
+    out = tmp_path / "sim"
+    code, stdout, _ = _run(["simulate", "--scenario", "2", "--duration", "0.05", "--out", str(out)], capsys)
+    assert code == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in (
+        "status", "rms_position_error_m", "rms_base_position_error_m", "rms_attitude_error_rad",
+        "rms_joint_error_rad", "final_rms_position_error_m", "max_abs_position_error_m",
+        "min_thrust_N", "max_thrust_N",
+    ):  # fmt: skip
+        assert key in metrics
+    assert metrics["status"] == "ok"
+    assert len(metrics["rms_joint_error_rad"]) == 2
+    assert (out / "trajectory.npz").stat().st_size > 0
+    assert (out / "errors.png").stat().st_size > 1000
+    assert "final-5-s RMS" in stdout
+
+
+def _bad_file(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--controller", "pid"], "invalid choice"),
+        (["--gains", "/nonexistent/gains.json"], "cannot read gains file"),
+        (["--duration", "-1"], "must be positive"),
+        (["--uncertainty", "-1.5"], "--uncertainty"),
+        (["--scenario", "/nonexistent/scenario.toml"], "scenario"),
+        (["--model", "/nonexistent/model.toml"], "cannot read model file"),
+        (["--control-every", "0"], "--control-every"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(tmp_path, capsys, extra, needle):
+    code, _, err = _run(["simulate", "--out", str(tmp_path / "o")] + extra, capsys)
+    assert code == 2
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert needle in lines[0]
+
+
+def test_bad_gains_and_scenario_content(tmp_path, capsys):
+    gains = _bad_file(tmp_path, "g.json", json.dumps({"controller": "rise", "K_up": [1.0]}))
+    code, _, err = _run(["simulate", "--gains", gains, "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "missing entries" in err and len(err.strip().splitlines()) == 1
+    scenario = _bad_file(tmp_path, "s.toml", "[reference.joint9]\noffset = 1.0\n")
+    code, _, err = _run(["simulate", "--scenario", scenario, "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "joint9" in err and len(err.strip().splitlines()) == 1

@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from rise_jax.dynamics import body_jacobians, coriolis_term
+from rise_jax.dynamics import dynamics_terms
 from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix
 
 
@@ -48,7 +48,8 @@ def decoupled_form(model, params, q, qd) -> DecoupledForm:
     """All eq. (3)-(5) quantities from one evaluation of the body Jacobians and C qd."""
     n = model.n_joints
     dtype = q.dtype
-    jac = body_jacobians(model, params, q)
+    terms = dynamics_terms(model, params, q, qd)
+    jac = terms.jacobians
     total_mass = jnp.sum(jac.mass)
     # M_t = m_L I_3 (p is the base CoM), so M_tr = sum_i m_i J_v,i[:, 3:] and S = -M_tr / m_L.
     M_tr = jnp.einsum("b,bkj->kj", jac.mass, jac.linear[:, :, 3:])
@@ -57,7 +58,7 @@ def decoupled_form(model, params, q, qd) -> DecoupledForm:
         "bki,bkl,blj->ij", jac.angular[:, :, 3:], jac.world_inertia, jac.angular[:, :, 3:]
     )
     M_r = M_rr - M_tr.T @ M_tr / total_mass
-    bias = coriolis_term(model, params, q, qd)
+    bias = terms.coriolis
     # Lower block of S_tilde^T (M S_tilde' eta' + C q'): the S_tilde' part cancels exactly.
     Cr_rdot = S.T @ bias[:3] + bias[3:]
 

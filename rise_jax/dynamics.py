@@ -4,9 +4,9 @@ q = [p; phi; theta] (6 + n): base CoM position (world), ZYX Euler angles, joint 
 u = [T; tau_phi; tau_theta] (4 + n): thrust along body z, body torque, joint torques.
 
 The mass matrix is assembled from geometric Jacobians of every link (no hand-typed
-formula for one arm); the Coriolis/centrifugal term comes from it by autodiff,
-C qd = d/dt(M) qd - d/dq (1/2 qd^T M qd), i.e. the Euler-Lagrange equation of
-the kinetic energy 1/2 qd^T M(q) qd.  All functions are single-instance; batch with vmap.
+formula for one arm); the Coriolis/centrifugal term comes from the same Jacobians and
+their time derivative (one forward-mode jvp), and is checked against autodiff of the
+Lagrangian, C qd = d/dt(M) qd - d/dq (1/2 qd^T M qd). Single-instance; batch with vmap.
 """
 
 from __future__ import annotations
@@ -72,12 +72,44 @@ def body_jacobians(model, params, q) -> Jacobians:
     )
 
 
-def mass_matrix(model, params, q):
-    """M(q) of eq. (1), (6 + n, 6 + n), symmetric positive definite."""
-    jac = body_jacobians(model, params, q)
+class DynamicsTerms(NamedTuple):
+    """M, C qd and G of eq. (1) at one state, from one Jacobian evaluation."""
+
+    mass_matrix: jnp.ndarray  # (6 + n, 6 + n)
+    coriolis: jnp.ndarray  # (6 + n,), C(q, qd) qd
+    gravity: jnp.ndarray  # (6 + n,), G(q)
+    jacobians: Jacobians
+
+
+def _mass_matrix_from(jac: Jacobians):
     translational = jnp.einsum("b,bki,bkj->ij", jac.mass, jac.linear, jac.linear)
     rotational = jnp.einsum("bki,bkl,blj->ij", jac.angular, jac.world_inertia, jac.angular)
     return translational + rotational
+
+
+def dynamics_terms(model, params, q, qd) -> DynamicsTerms:
+    """M, C qd, G from the body Jacobians and their time derivative (Kane / projected Newton-Euler).
+
+    With v_i = J_v,i qd, w_i = J_w,i qd and I_i = R_i I_i R_i^T (world frame),
+        C qd = sum_i m_i J_v,i^T (J_v,i' qd) + J_w,i^T (I_i J_w,i' qd + w_i x I_i w_i),
+    which is the Euler-Lagrange C qd of the kinetic energy 1/2 qd^T M qd (the tests check
+    it against autodiff of that Lagrangian and against MuJoCo). J' qd is one forward-mode
+    jvp of the Jacobians along qd -- far cheaper than differentiating M itself.
+    """
+    jac, jac_dot = jax.jvp(lambda x: body_jacobians(model, params, x), (q,), (qd,))
+    lin_bias = jac_dot.linear @ qd  # (b, 3): J_v' qd
+    ang_bias = jac_dot.angular @ qd  # (b, 3): J_w' qd
+    omega = jac.angular @ qd  # (b, 3)
+    spin = jnp.einsum("bkl,bl->bk", jac.world_inertia, omega)
+    moment = jnp.einsum("bkl,bl->bk", jac.world_inertia, ang_bias) + jnp.cross(omega, spin)
+    coriolis = jnp.einsum("b,bkj,bk->j", jac.mass, jac.linear, lin_bias) + jnp.einsum("bkj,bk->j", jac.angular, moment)
+    gravity = model.gravity * jnp.einsum("b,bj->j", jac.mass, jac.linear[:, 2, :])
+    return DynamicsTerms(_mass_matrix_from(jac), coriolis, gravity, jac)
+
+
+def mass_matrix(model, params, q):
+    """M(q) of eq. (1), (6 + n, 6 + n), symmetric positive definite."""
+    return _mass_matrix_from(body_jacobians(model, params, q))
 
 
 def gravity_vector(model, params, q):
@@ -87,7 +119,12 @@ def gravity_vector(model, params, q):
 
 
 def coriolis_term(model, params, q, qd):
-    """C(q, qd) qd of eq. (1): d/dt(M) qd - d/dq(1/2 qd^T M(q) qd), (6 + n,)."""
+    """C(q, qd) qd of eq. (1), (6 + n,)."""
+    return dynamics_terms(model, params, q, qd).coriolis
+
+
+def coriolis_term_lagrangian(model, params, q, qd):
+    """C qd = d/dt(M) qd - d/dq(1/2 qd^T M(q) qd) by autodiff of M: an independent check."""
     _, mdot_qd = jax.jvp(lambda x: mass_matrix(model, params, x) @ qd, (q,), (qd,))
     dkinetic_dq = jax.grad(lambda x: 0.5 * qd @ mass_matrix(model, params, x) @ qd)(q)
     return mdot_qd - dkinetic_dq
@@ -112,8 +149,9 @@ def generalized_force(model, q, u, delta=None):
 
 def forward_dynamics(model, params, q, qd, u, delta=None):
     """qdd from eq. (1): solve M qdd = B u + Delta - C qd - G."""
-    rhs = generalized_force(model, q, u, delta) - coriolis_term(model, params, q, qd) - gravity_vector(model, params, q)
-    return jnp.linalg.solve(mass_matrix(model, params, q), rhs)
+    terms = dynamics_terms(model, params, q, qd)
+    rhs = generalized_force(model, q, u, delta) - terms.coriolis - terms.gravity
+    return jnp.linalg.solve(terms.mass_matrix, rhs)
 
 
 def energy(model, params, q, qd):

@@ -56,6 +56,9 @@ class ArmModel:
     origin_rotation: np.ndarray  # (n, 3, 3), fixed rotation RPY(origin_rpy)
     axis: np.ndarray  # (n, 3), unit joint axis in the joint frame
     origin_rpy: np.ndarray  # (n, 3) rad, as written in the file (for MJCF export)
+    # Actuator limits (used when a rollout saturates its inputs; see README "Model files").
+    input_lower: np.ndarray = None  # (4 + n,) [T_min N; tau_min N m (3); joint tau_min N m (n)]
+    input_upper: np.ndarray = None  # (4 + n,)
 
     @property
     def n_joints(self) -> int:
@@ -91,7 +94,13 @@ def load_model(path) -> tuple[ArmModel, PhysicalParams]:
     return parse_model(doc, source=str(path))
 
 
-_TOP_KEYS = {"gravity", "base", "joints", "name"}
+_TOP_KEYS = {"gravity", "base", "joints", "name", "limits"}
+_LIMIT_KEYS = {"thrust_min", "thrust_max", "torque_max", "joint_torque_max"}
+# Documented defaults of [limits]: thrust 0..2x hover (nominal total mass), body torque
+# +-[4, 4, 1] N m (a ~2.5 kg quadrotor with 0.25 m arms), joint torque +-5 N m.
+DEFAULT_THRUST_MAX_HOVER_RATIO = 2.0
+DEFAULT_TORQUE_MAX = (4.0, 4.0, 1.0)
+DEFAULT_JOINT_TORQUE_MAX = 5.0
 _BASE_KEYS = {"mass", "inertia"}
 _JOINT_KEYS = {"origin_xyz", "origin_rpy", "axis", "mass", "com", "inertia"}
 
@@ -142,6 +151,7 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
     total = base_mass + sum(masses)
     if total <= 0:
         fail("top level", "mass", "total mass must be positive")
+    lower, upper = _limits(doc.get("limits", {}), n, gravity * total, lambda f, m: fail("limits", f, m))
     model = ArmModel(
         name=str(doc.get("name", Path(source).stem)),
         gravity=gravity,
@@ -149,6 +159,8 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
         origin_rotation=np.array([_rpy_matrix(r) for r in rpy], dtype=np.float64).reshape(n, 3, 3),
         axis=np.array(axes, dtype=np.float64).reshape(n, 3),
         origin_rpy=np.array(rpy, dtype=np.float64).reshape(n, 3),
+        input_lower=lower,
+        input_upper=upper,
     )
     params = PhysicalParams(
         base_mass=jnp.asarray(base_mass),
@@ -158,6 +170,33 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
         link_com=jnp.asarray(np.array(coms, dtype=np.float64).reshape(n, 3)),
     )
     return model, params
+
+
+def _limits(table, n, hover_thrust, fail):
+    """Input bounds (lower, upper) of u = [T; tau_phi; tau_theta] from the [limits] table."""
+    if not isinstance(table, dict):
+        fail("limits", "must be a table [limits]")
+    _reject_unknown(table, _LIMIT_KEYS, lambda k: fail(k, "unknown key"))
+    t_min = _number(table.get("thrust_min", 0.0), lambda m: fail("thrust_min", m))
+    t_max = _number(table.get("thrust_max", DEFAULT_THRUST_MAX_HOVER_RATIO * hover_thrust), lambda m: fail("thrust_max", m))
+    if t_min < 0 or not t_max > t_min:
+        fail("thrust_max", f"need 0 <= thrust_min < thrust_max, got {t_min}, {t_max}")
+    torque = np.asarray(
+        _vector(table, "torque_max", fail, default=DEFAULT_TORQUE_MAX)
+        if not isinstance(table.get("torque_max"), (int, float))
+        else [table["torque_max"]] * 3,
+        dtype=np.float64,
+    )
+    joint = table.get("joint_torque_max", DEFAULT_JOINT_TORQUE_MAX)
+    joint = [joint] * n if isinstance(joint, (int, float)) and not isinstance(joint, bool) else joint
+    if not isinstance(joint, list) or len(joint) != n:
+        fail("joint_torque_max", f"must be a number or a list of {n} numbers, got {joint!r}")
+    joint = np.array([_number(v, lambda m: fail("joint_torque_max", m)) for v in joint], dtype=np.float64)
+    if np.any(torque <= 0) or np.any(joint <= 0):
+        fail("torque_max", "torque limits must be positive")
+    upper = np.concatenate([[t_max], torque, joint])
+    lower = np.concatenate([[t_min], -torque, -joint])
+    return lower, upper
 
 
 def _reject_unknown(table, allowed, on_unknown):

@@ -39,6 +39,15 @@ class SimSettings:
     final_window: float = 5.0  # s, window of the final_rms_* metrics
     record: bool = True  # keep the trajectory (False: metrics only, for large batches)
     control: ControlSettings = field(default_factory=ControlSettings)
+    # Realism guards (off by default, so the paper reproduction is unchanged; the tuner
+    # turns them on): clip the applied input to the model file's [limits], and add
+    # seeded Gaussian noise to the measured q and qd the controller sees.
+    saturate: bool = False
+    noise_q: float = 0.0  # std of the measurement noise on q (m, rad)
+    noise_qd: float = 0.0  # std on qd (m/s, rad/s)
+    # Reverse-mode memory: > 0 wraps every chunk of this many control steps in
+    # jax.checkpoint, so the gradient stores one carry per chunk, not every step.
+    checkpoint_every: int = 0
 
     def __post_init__(self):
         if not self.dt > 0 or not self.duration > 0:
@@ -47,6 +56,10 @@ class SimSettings:
             raise ValueError(f"control_every must be a positive integer, got {self.control_every}")
         if self.n_steps < 1:
             raise ValueError(f"duration {self.duration} s is shorter than one control period")
+        if self.noise_q < 0 or self.noise_qd < 0:
+            raise ValueError("measurement noise levels must be >= 0")
+        if int(self.checkpoint_every) != self.checkpoint_every or self.checkpoint_every < 0:
+            raise ValueError(f"checkpoint_every must be a non-negative integer, got {self.checkpoint_every}")
         if not math.isclose(self.control.dt, self.control_period, rel_tol=1e-9):
             object.__setattr__(self, "control", _replace(self.control, dt=self.control_period))
 
@@ -83,6 +96,10 @@ class Metrics(NamedTuple):
     min_thrust: jnp.ndarray  # () N
     max_thrust: jnp.ndarray  # () N
     tracking_cost: jnp.ndarray  # () time integral of the squared CoM, attitude and joint errors
+    integrated_squared_error: jnp.ndarray  # (9 + n,) int e^2 dt: CoM (3), base (3), attitude (3), joints (n)
+    integrated_squared_effort: jnp.ndarray  # (4 + n,) int (u - u_hover)^2 dt, u_hover = [m_L_hat g; 0]
+    peak_abs_input: jnp.ndarray  # (4 + n,) max |u| (commanded)
+    saturation_time: jnp.ndarray  # (4 + n,) s spent with the command outside the [limits]
 
 
 class Trajectory(NamedTuple):
@@ -104,6 +121,9 @@ class RolloutResult(NamedTuple):
 
 
 class _Sums(NamedTuple):
+    effort: jnp.ndarray  # (4 + n,) sum of (u - u_hover)^2
+    peak_input: jnp.ndarray  # (4 + n,)
+    saturated: jnp.ndarray  # (4 + n,) steps outside the limits
     squares: jnp.ndarray  # (3 + 3 + 3 + n,) position, base, attitude, joints
     final_squares: jnp.ndarray
     count: jnp.ndarray
@@ -133,12 +153,20 @@ def initial_state(model, params, scenario, t0=0.0):
 
 
 def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
-    """Build ``run(true_params, nominal_params, gains, scenario) -> RolloutResult`` (not jitted)."""
+    """Build ``run(true_params, nominal_params, gains, scenario, key=None) -> RolloutResult``.
+
+    Not jitted (jit or vmap it at the call site). ``key`` seeds the measurement noise
+    (``settings.noise_q`` / ``noise_qd``); it is ignored when both are 0.
+    """
     ctrl = make_controller(controller, model, settings.control)
     dt, substeps, period = settings.dt, settings.control_every, settings.control_period
     n_steps = settings.n_steps
     final_start = settings.duration - settings.final_window
     n = model.n_joints
+    lower, upper = jnp.asarray(model.input_lower), jnp.asarray(model.input_upper)
+    noisy = settings.noise_q > 0 or settings.noise_qd > 0
+    chunk = settings.checkpoint_every or n_steps
+    n_chunks = -(-n_steps // chunk)  # padded steps beyond n_steps are no-ops
 
     def plant_step(true_params, q, qd, u, t, disturbance):
         def deriv(x, tau):
@@ -155,12 +183,18 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             x = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         return x[: model.n_dof], x[model.n_dof :]
 
-    def run(true_params, nominal_params, gains, scenario):
+    def run(true_params, nominal_params, gains, scenario, key=None):
         dtype = true_params.base_mass.dtype
+        if noisy and key is None:
+            raise ValueError("measurement noise is on: pass a jax.random key to the rollout")
         q0, qd0 = initial_state(model, true_params, scenario)
         cstate0 = ctrl.init(gains, nominal_params, jnp.zeros((), dtype), q0, qd0, scenario.reference)
+        hover = jnp.zeros(model.n_inputs, dtype).at[0].set(nominal_params.total_mass * model.gravity)
         n_err = 9 + n
         sums0 = _Sums(
+            effort=jnp.zeros(model.n_inputs, dtype),
+            peak_input=jnp.zeros(model.n_inputs, dtype),
+            saturated=jnp.zeros(model.n_inputs, dtype),
             squares=jnp.zeros(n_err, dtype),
             final_squares=jnp.zeros(n_err, dtype),
             count=jnp.zeros((), dtype),
@@ -171,24 +205,39 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
         )
         carry0 = (q0, qd0, cstate0, jnp.int32(OK), jnp.int32(-1), sums0)
 
+        def measure(q, qd, k):
+            if not noisy:
+                return q, qd
+            kq, kqd = jax.random.split(jax.random.fold_in(key, k))
+            return (
+                q + settings.noise_q * jax.random.normal(kq, q.shape, dtype),
+                qd + settings.noise_qd * jax.random.normal(kqd, qd.shape, dtype),
+            )
+
         def body(carry, k):
             q, qd, cstate, status, fail_step, sums = carry
             t = k.astype(dtype) * period
-            u, cstate_next, log = ctrl.step(gains, nominal_params, cstate, t, q, qd, scenario.reference)
-            q_next, qd_next = plant_step(true_params, q, qd, u, t, scenario.disturbance)
+            q_meas, qd_meas = measure(q, qd, k)
+            u, cstate_next, log = ctrl.step(gains, nominal_params, cstate, t, q_meas, qd_meas, scenario.reference)
+            u_applied = jnp.clip(u, lower, upper) if settings.saturate else u
+            q_next, qd_next = plant_step(true_params, q, qd, u_applied, t, scenario.disturbance)
 
             # Errors at this step (state before integration, the input computed from it).
             com = system_com(model, true_params, q)
             com_d = scenario.reference(t)[:3]
             err = jnp.concatenate([com - com_d, q[:3] - com_d, q[3:6] - log.q_f_desired[1:4], q[6:] - log.q_f_desired[4:]])
 
-            ok = status == OK
+            ok = (status == OK) & (k < n_steps)
             new_status = _failure_code(q_next, qd_next, u)
             failing = ok & (new_status != OK)
             live = ok & ~failing
             weight = live.astype(dtype)
             in_final = weight * (t >= final_start - 0.5 * period).astype(dtype)
+            outside = ((u < lower) | (u > upper)).astype(dtype)
             sums = _Sums(
+                effort=sums.effort + weight * (u - hover) ** 2,
+                peak_input=jnp.where(live, jnp.maximum(sums.peak_input, jnp.abs(u)), sums.peak_input),
+                saturated=sums.saturated + weight * outside,
                 squares=sums.squares + weight * err**2,
                 final_squares=sums.final_squares + in_final * err**2,
                 count=sums.count + weight,
@@ -207,7 +256,19 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
                 record = Trajectory(t, q, qd, u, com, com_d, log.q_f_desired, log.com_estimate)
             return (q_out, qd_out, cstate_out, status, fail_step, sums), record
 
-        (_, _, _, status, fail_step, sums), trajectory = jax.lax.scan(body, carry0, jnp.arange(n_steps, dtype=jnp.int32))
+        steps = jnp.arange(n_chunks * chunk, dtype=jnp.int32).reshape(n_chunks, chunk)
+        if n_chunks == 1:
+            final_carry, trajectory = jax.lax.scan(body, carry0, steps[0])
+        else:
+
+            @jax.checkpoint
+            def chunk_body(carry, ks):
+                return jax.lax.scan(body, carry, ks)
+
+            final_carry, trajectory = jax.lax.scan(chunk_body, carry0, steps)
+            if trajectory is not None:
+                trajectory = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:])[:n_steps], trajectory)
+        (_, _, _, status, fail_step, sums) = final_carry
         return RolloutResult(_metrics(sums, status, fail_step, n, period), trajectory)
 
     return run
@@ -226,7 +287,20 @@ def _metrics(sums: _Sums, status, fail_step, n, period) -> Metrics:
     final = jnp.sqrt(sums.final_squares / jnp.maximum(sums.final_count, 1.0))
     parts = lambda v: (v[:3], v[3:6], v[6:9], v[9 : 9 + n])  # noqa: E731
     cost = period * (jnp.sum(sums.squares[:3]) + jnp.sum(sums.squares[6:]))
-    return Metrics(status, fail_step, *parts(rms), *parts(final), sums.max_abs_position, sums.min_thrust, sums.max_thrust, cost)
+    return Metrics(
+        status,
+        fail_step,
+        *parts(rms),
+        *parts(final),
+        sums.max_abs_position,
+        sums.min_thrust,
+        sums.max_thrust,
+        cost,
+        period * sums.squares,
+        period * sums.effort,
+        sums.peak_input,
+        period * sums.saturated,
+    )
 
 
 def status_name(code) -> str:

@@ -45,7 +45,7 @@ class ControlSettings:
     filter_zeta: float = 1.0  # damping ratio of the command filter
     # Desired roll/pitch fed to the attitude channels: "filtered" = the filter's x1 (lags
     # eq. (9) by ~2 zeta / wn), "raw" = eq. (9) itself, the filter giving only x2 and x2'.
-    attitude_reference: str = "raw"
+    attitude_reference: str = "filtered"
 
     def __post_init__(self):
         if self.attitude_reference not in ("filtered", "raw"):

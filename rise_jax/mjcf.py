@@ -12,6 +12,8 @@ matching dual: [force (world); torque (body); joint torques].
 
 from __future__ import annotations
 
+from xml.sax.saxutils import quoteattr
+
 import numpy as np
 
 
@@ -55,7 +57,7 @@ def to_mjcf(model, params) -> str:
     """An MJCF document of (model, params); params must have positive principal moments."""
     base_mass = float(params.base_mass)
     lines = [
-        f'<mujoco model="{model.name}">',
+        f"<mujoco model={quoteattr(model.name)}>",
         f'  <option gravity="0 0 {-model.gravity!r}" timestep="0.001" integrator="RK4">',
         '    <flag contact="disable"/>',
         "  </option>",

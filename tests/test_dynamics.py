@@ -1,6 +1,10 @@
 """Properties of the EoM (1) and of the CoM-decoupled form, Proposition 1 / eq. (3)-(5).
 
 All in float64 (conftest enables x64) except where a test casts to float32 explicitly.
+
+Compilation dominates the run time, so every per-state property is computed by one
+jitted, vmapped function per model (``state_checks``, shared through the module-scoped
+``checks`` fixture) and the tests below only assert on its outputs.
 """
 
 import dataclasses
@@ -9,12 +13,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
-import rise_jax
 from rise_jax import (
+    coriolis_term,
     decoupled_accelerations,
     decoupled_form,
     energy,
+    euler_rate_matrix,
+    euler_zyx_matrix,
     forward_dynamics,
     gravity_vector,
     input_matrix,
@@ -23,12 +30,8 @@ from rise_jax import (
     system_com,
 )
 
-ARMS = ["paper", "arm3"]
 ALL = ["paper", "arm3", "no_arm"]
-
-
-def model_of(request, name):
-    return request.getfixturevalue(name)
+SAMPLES = 50
 
 
 def com_acceleration(model, params, q, qd, qdd):
@@ -41,297 +44,331 @@ def com_acceleration(model, params, q, qd, qdd):
 
 
 def assert_close(a, b, rtol, scale=None):
+    """Per-component |a - b| <= rtol (|b| + max|b|) (or rtol * scale in place of max|b|)."""
     a, b = np.asarray(a), np.asarray(b)
     scale = np.max(np.abs(b)) if scale is None else scale
     np.testing.assert_allclose(a, b, rtol=rtol, atol=rtol * scale)
 
 
-# --------------------------------------------------------------------------- mass matrix
-
-
-@pytest.mark.parametrize("name", ALL)
-def test_mass_matrix_symmetric_positive_definite(name, request, sample_states):
-    model, params = model_of(request, name)
-    q, _, _, _ = sample_states(model, params, np.random.default_rng(10), 50)
-    M = np.asarray(jax.jit(jax.vmap(lambda x: mass_matrix(model, params, x)))(q))
-    for Mk in M:
-        assert np.max(np.abs(Mk - Mk.T)) <= 1e-14 * np.max(np.abs(Mk))
-        eig = np.linalg.eigvalsh(Mk)
-        assert eig[0] > 1e-9 * eig[-1], eig
-        np.linalg.cholesky(Mk)
-
-
-# --------------------------------------------------------------------------- energy
-
-
-def rk4_rollout(model, params, q0, qd0, dt, steps):
-    """Classical RK4 on (q, qd) with u = 0, Delta = 0; returns the energy and pitch at every step."""
-    zero_u = jnp.zeros(model.n_inputs, q0.dtype)
-
-    def f(state):
-        q, qd = state
-        return qd, forward_dynamics(model, params, q, qd, zero_u)
-
-    def step(state, _):
-        k1 = f(state)
-        k2 = f(jax.tree.map(lambda s, k: s + 0.5 * dt * k, state, k1))
-        k3 = f(jax.tree.map(lambda s, k: s + 0.5 * dt * k, state, k2))
-        k4 = f(jax.tree.map(lambda s, k: s + dt * k, state, k3))
-        new = jax.tree.map(lambda s, a, b, c, d: s + dt / 6.0 * (a + 2 * b + 2 * c + d), state, k1, k2, k3, k4)
-        q, qd = new
-        kinetic = 0.5 * qd @ mass_matrix(model, params, q) @ qd
-        return new, (energy(model, params, q, qd), kinetic, q[4])
-
-    (qT, qdT), (E, K, pitch) = jax.lax.scan(step, (q0, qd0), None, length=steps)
-    return E, K, pitch, qdT
-
-
-@pytest.mark.parametrize("gravity", [True, False], ids=["gravity", "no_gravity"])
-@pytest.mark.parametrize("name", ALL)
-def test_energy_conserved_rk4(name, gravity, request):
-    """2 s of free motion (no thrust, torques or disturbance): E = T + V stays constant."""
-    model, params = model_of(request, name)
-    if not gravity:
-        model = dataclasses.replace(model, gravity=0.0)
-    rng = np.random.default_rng(11)
-    n = model.n_joints
-    q0 = jnp.asarray(np.concatenate([[0.1, -0.2, 0.3], [0.3, -0.25, 0.7], rng.uniform(-1.5, 1.5, n)]))
-    qd0 = jnp.asarray(np.concatenate([[0.5, -0.3, 2.0], [0.2, -0.15, 0.3], rng.uniform(-1.5, 1.5, n)]))
-    E0 = float(energy(model, params, q0, qd0))
-    E, K, pitch, qdT = jax.jit(rk4_rollout, static_argnums=(0, 4, 5))(model, params, q0, qd0, 1e-3, 2000)
-    E, K, pitch = np.asarray(E), np.asarray(K), np.asarray(pitch)
-    assert np.all(np.abs(pitch) < 1.3), "trajectory left the region where Euler angles are regular"
-    if n:
-        assert np.max(np.abs(np.asarray(qdT[6:] - qd0[6:]))) > 0.1  # the arm's motion was not trivial
-    scale = max(abs(E0), np.max(K))
-    drift = np.max(np.abs(E - E0)) / scale
-    assert drift <= 1e-8, f"relative energy drift {drift:.2e}"
-    if gravity:
-        # Free fall: kinetic energy grew by roughly m_L g^2 t^2 / 2 -- gravity was in play.
-        assert K[-1] - K[0] > 0.5 * float(params.total_mass) * model.gravity**2 * 2.0**2 / 2
-
-
-@pytest.mark.parametrize("name", ALL)
-def test_power_balance(name, request, sample_states):
-    """dE/dt along (1) equals the power of the applied forces, qd . (B u + Delta)."""
-    model, params = model_of(request, name)
-    q, qd, u, delta = sample_states(model, params, np.random.default_rng(12), 50)
-
-    def residual(q, qd, u, delta):
-        qdd = forward_dynamics(model, params, q, qd, u, delta)
-        _, E_dot = jax.jvp(lambda x, xd: energy(model, params, x, xd), (q, qd), (qd, qdd))
-        power = qd @ (input_matrix(model, q) @ u + delta)
-        return E_dot, power
-
-    E_dot, power = jax.jit(jax.vmap(residual))(q, qd, u, delta)
-    assert_close(E_dot, power, 1e-10)
-
-
-@pytest.mark.parametrize("name", ALL)
-def test_gravity_vector_is_gradient_of_potential(name, request, sample_states):
-    model, params = model_of(request, name)
-    q, _, _, _ = sample_states(model, params, np.random.default_rng(13), 30)
-    zero = jnp.zeros(model.n_dof)
-
-    def both(x):
-        grad = jax.grad(lambda y: energy(model, params, y, zero))(x)
-        return gravity_vector(model, params, x), grad
-
-    G, grad = jax.jit(jax.vmap(both))(q)
-    assert np.max(np.abs(G)) > 1.0
-    assert_close(G, grad, 1e-12)
-
-
-# --------------------------------------------------------------------------- Proposition 1
-
-
-def decoupled_check(model, params, q, qd, u, delta):
-    """Everything Proposition 1 / eq. (3)-(5) claims, evaluated at one state."""
+def state_checks(model, params, q, qd, u, delta, qd_other):
+    """Every per-state quantity the tests compare, at one state (vmapped by ``checks``)."""
+    out = {}
     qdd = forward_dynamics(model, params, q, qd, u, delta)
+    out["qdd"] = qdd
+    out["M"] = mass_matrix(model, params, q)
+
+    # Power balance: dE/dt along (1) = qd . (B u + Delta).
+    _, out["E_dot"] = jax.jvp(lambda x, xd: energy(model, params, x, xd), (q, qd), (qd, qdd))
+    out["power"] = qd @ (input_matrix(model, q) @ u + delta)
+
+    # C qd against the Euler-Lagrange form, by autodiff of M here: d/dt(M) qd - d/dq(1/2 qd^T M qd).
+    out["C"] = coriolis_term(model, params, q, qd)
+    _, mdot_qd = jax.jvp(lambda x: mass_matrix(model, params, x) @ qd, (q,), (qd,))
+    out["C_lagrangian"] = mdot_qd - jax.grad(lambda x: 0.5 * qd @ mass_matrix(model, params, x) @ qd)(q)
+
+    # G = dV/dq with V = energy at rest.
+    out["G"] = gravity_vector(model, params, q)
+    out["grad_V"] = jax.grad(lambda y: energy(model, params, y, jnp.zeros_like(qd)))(q)
+
+    # Proposition 1.
     pc_dd = com_acceleration(model, params, q, qd, qdd)
     form = decoupled_form(model, params, q, qd)
-    R = rise_jax.euler_zyx_matrix(q[3:6])
+    R = euler_zyx_matrix(q[3:6])
     b3 = jnp.array([0.0, 0.0, 1.0])
     m_L = params.total_mass
     T = u[0]
+    out["pc_dd"] = pc_dd
+    out["prop1_lhs"] = m_L * pc_dd + m_L * model.gravity * b3
+    out["prop1_rhs"] = R @ b3 * T + delta[:3]
+    out["com_form"], out["com"] = form.com, system_com(model, params, q)
+    out["com_velocity_form"] = form.com_velocity
+    out["com_velocity"] = jax.jvp(lambda y: system_com(model, params, y), (q,), (qd,))[1]
+    out["eta_pc"], out["eta_r"] = decoupled_accelerations(model, params, q, qd, u, delta)
+    out["m_pc_xy"], out["B_u_T"] = m_L * pc_dd[:2], form.B_u * T + delta[:2]  # (4a)
 
-    eta_pc, eta_r = decoupled_accelerations(model, params, q, qd, u, delta)
-
+    # (3b) solved for r'' with the derived and with the paper's printed disturbance split.
     delta_t, delta_r = split_disturbance(form.S, delta)
-    # (3b) with a given Delta_r: solve for r''.
     input_r = form.S.T @ R[:, 2] * T + form.Q_tilde @ u[1:]
 
     def r_acc(delta_r):
         return jnp.linalg.solve(form.M_r, input_r + delta_r - form.Cr_rdot)
 
-    # (4b)/(5b) on q_f = [p_c,z; r]:  M_f q_f'' + C_f - Delta_f must equal the input term.
+    out["r_split"] = r_acc(delta_r)
+    out["r_paper"] = r_acc(delta[3:])  # Delta_r = [0 I] Delta
+    out["pc_paper"] = (R @ b3 * T + delta[:3] + form.S @ delta[3:]) / m_L - model.gravity * b3  # Delta_t = [I S] Delta
+
+    # (4b)/(5b) on q_f = [p_c,z; r]: M_f q_f'' + C_f - Delta_f is what the input term must equal.
     qf_dd = jnp.concatenate([pc_dd[2:3], qdd[3:]])
     delta_f = jnp.concatenate([delta_t[2:3], delta_r])
-    lhs_f = form.M_f @ qf_dd + form.C_f - delta_f
+    out["lhs_f"] = form.M_f @ qf_dd + form.C_f - delta_f
     vertical = R[2, 2]  # b3^T R b3
     u_bar = jnp.concatenate([(vertical * T)[None], u[1:]])
-    B_printed = form.B_f.at[1:, 0].set(form.S.T @ R[:, 2])  # paper's text: S^T R b3, no division
-    return dict(
-        prop1_lhs=m_L * pc_dd + m_L * model.gravity * b3,
-        prop1_rhs=R @ b3 * T + delta[:3],
-        qdd=qdd,
-        pc_dd=pc_dd,
-        com_velocity_form=form.com_velocity,
-        com_velocity=jax.jvp(lambda y: system_com(model, params, y), (q,), (qd,))[1],
-        com_form=form.com,
-        com=system_com(model, params, q),
-        eta_pc=eta_pc,
-        eta_r=eta_r,
-        r_split=r_acc(delta_r),
-        r_paper=r_acc(delta[3:]),  # paper's printed Delta_r = [0 I] Delta
-        pc_paper=(R @ b3 * T + delta[:3] + form.S @ delta[3:]) / m_L - model.gravity * b3,  # Delta_t = [I S] Delta
-        lhs_f=lhs_f,
-        rhs_5b=form.B_f @ u_bar,
-        rhs_5b_printed=B_printed @ u_bar,
-        B_u_T=form.B_u * T + delta_t[:2],
-        m_pc_xy=m_L * pc_dd[:2],
-    )
+    out["rhs_5b"] = form.B_f @ u_bar
+    B_printed = form.B_f.at[1:, 0].set(form.S.T @ R[:, 2])  # the paper's text: S^T R b3, no division
+    out["rhs_5b_printed"] = B_printed @ u_bar
+
+    # C_r~ r' at the same (q, r') but another p_dot, hence another p_c'.
+    other = decoupled_form(model, params, q, qd_other)
+    out["Cr_rdot"], out["Cr_rdot_other"] = form.Cr_rdot, other.Cr_rdot
+    out["com_velocity_other"] = other.com_velocity
+    return out
 
 
 @pytest.fixture(scope="module", params=ALL)
-def decoupled_results(request, sample_states):
-    model, params = request.getfixturevalue(request.param)
-    q, qd, u, delta = sample_states(model, params, np.random.default_rng(14), 50)
-    out = jax.jit(jax.vmap(lambda *a: decoupled_check(model, params, *a)))(q, qd, u, delta)
-    return request.param, {k: np.asarray(v) for k, v in out.items()}, (q, qd, u, delta)
+def checks(request, sample_states):
+    name = request.param
+    model, params = request.getfixturevalue(name)
+    q, qd, u, delta = sample_states(model, params, np.random.default_rng(14), SAMPLES)
+    # Sample 0 level (roll = pitch = 0), sample 1 the same state tilted by 0.5 rad in roll.
+    q[0, 3:5] = 0.0
+    q[1], qd[1], u[1], delta[1] = q[0], qd[0], u[0], delta[0]
+    q[1, 3] = 0.5
+    qd_other = qd.copy()
+    qd_other[:, :3] = np.random.default_rng(15).normal(0.0, 3.0, (SAMPLES, 3))
+    fn = jax.jit(jax.vmap(lambda *a: state_checks(model, params, *a)))
+    out = {k: np.asarray(v) for k, v in fn(q, qd, u, delta, qd_other).items()}
+    return name, out, (model, params, q, qd, u, delta)
 
 
-def test_proposition1_translational(decoupled_results):
+# --------------------------------------------------------------------------- EoM (1)
+
+
+def test_mass_matrix_symmetric_positive_definite(checks):
+    _, r, _ = checks
+    for M in r["M"]:
+        assert np.max(np.abs(M - M.T)) <= 1e-14 * np.max(np.abs(M))
+        eig = np.linalg.eigvalsh(M)
+        assert eig[0] > 1e-9 * eig[-1], eig
+        np.linalg.cholesky(M)
+
+
+def test_power_balance(checks):
+    """dE/dt along (1) equals the power of the applied forces, qd . (B u + Delta)."""
+    _, r, _ = checks
+    assert_close(r["E_dot"], r["power"], 1e-10)
+
+
+def test_coriolis_term_is_euler_lagrange(checks):
+    """C qd equals d/dt(M) qd - d/dq(1/2 qd^T M qd) of the kinetic energy (autodiff of M)."""
+    _, r, _ = checks
+    assert np.max(np.abs(r["C"])) > 1e-2
+    assert_close(r["C"], r["C_lagrangian"], 1e-11)
+
+
+def test_gravity_vector_is_gradient_of_potential(checks):
+    _, r, _ = checks
+    assert np.max(np.abs(r["G"])) > 1.0
+    assert_close(r["G"], r["grad_V"], 1e-12)
+
+
+def test_no_arm_is_a_rigid_body(checks):
+    """Without an arm, (1) is Newton-Euler for one rigid body: m p'' = R b3 T + f - m g b3,
+    I w' + w x I w = tau_b (body frame), w = Q phi' -- written out here independently."""
+    name, r, (model, params, q, qd, u, delta) = checks
+    if name != "no_arm":
+        pytest.skip("rigid-body equations hold only without an arm")
+    m, inertia = float(params.base_mass), np.asarray(params.base_inertia)
+    for k in range(q.shape[0]):
+        phi, phi_dot = q[k, 3:6], qd[k, 3:6]
+        R = Rotation.from_euler("ZYX", phi[::-1]).as_matrix()  # Rz(yaw) Ry(pitch) Rx(roll)
+        p_dd = (R[:, 2] * u[k, 0] + delta[k, :3]) / m - np.array([0.0, 0.0, model.gravity])
+        Q, Q_dot = (np.asarray(x) for x in jax.jvp(euler_rate_matrix, (jnp.asarray(phi),), (jnp.asarray(phi_dot),)))
+        omega = Q @ phi_dot
+        torque = u[k, 1:4] + np.linalg.solve(Q.T, delta[k, 3:6])  # Delta's Euler part as a body torque
+        omega_dot = np.linalg.solve(inertia, torque - np.cross(omega, inertia @ omega))
+        phi_dd = np.linalg.solve(Q, omega_dot - Q_dot @ phi_dot)
+        assert_close(r["qdd"][k], np.concatenate([p_dd, phi_dd]), 1e-11)
+
+
+# --------------------------------------------------------------------------- Proposition 1
+
+
+def test_proposition1_translational(checks):
     """(3a): m_L p_c'' + m_L g b3 = R b3 T + Delta_t with Delta_t = Delta[:3]."""
-    _, r, _ = decoupled_results
+    _, r, _ = checks
     assert_close(r["prop1_lhs"], r["prop1_rhs"], 1e-11)
 
 
-def test_com_and_com_velocity(decoupled_results):
-    _, r, _ = decoupled_results
+def test_com_and_com_velocity(checks):
+    _, r, _ = checks
     assert_close(r["com_form"], r["com"], 1e-13)
     assert_close(r["com_velocity_form"], r["com_velocity"], 1e-12)
 
 
-def test_eta_form_equals_q_form(decoupled_results):
+def test_eta_form_equals_q_form(checks):
     """decoupled_accelerations (eq. (3)) give the same motion as forward_dynamics (eq. (1))."""
-    _, r, _ = decoupled_results
+    _, r, _ = checks
     assert_close(r["eta_pc"], r["pc_dd"], 1e-11)
     assert_close(r["eta_r"], r["qdd"][:, 3:], 1e-10)
 
 
-def test_4a_horizontal(decoupled_results):
+def test_4a_horizontal(checks):
     """(4a): m_L p_c,xy'' = B_u T + Delta_t,xy."""
-    _, r, _ = decoupled_results
+    _, r, _ = checks
     assert_close(r["m_pc_xy"], r["B_u_T"], 1e-11)
 
 
-def test_disturbance_split(decoupled_results):
+def test_disturbance_split(checks):
     """split_disturbance satisfies the EoM; the paper's printed split does not."""
-    name, r, (q, qd, u, delta) = decoupled_results
+    name, r, _ = checks
     assert_close(r["r_split"], r["qdd"][:, 3:], 1e-10)
     if name == "no_arm":
         return  # S = 0 without an arm: both splits coincide
-    scale = np.max(np.abs(r["qdd"][:, 3:]))
-    assert np.max(np.abs(r["r_paper"] - r["qdd"][:, 3:])) > 1e-3 * scale
-    # Delta_t = [I S] Delta is off by S Delta[3:] / m_L: small (Delta[3:] is small here) but
-    # 1e5 times the tolerance the correct split meets.
+    # Delta_r = [0 I] Delta misses S^T Delta[:3].
+    assert np.max(np.abs(r["r_paper"] - r["qdd"][:, 3:])) > 1e-3 * np.max(np.abs(r["qdd"][:, 3:]))
+    # Delta_t = [I S] Delta is off by S Delta[3:] / m_L: small here (Delta[3:] is small) but
+    # 1e5 times the tolerance the derived split meets.
     assert np.max(np.abs(r["pc_paper"] - r["pc_dd"])) > 1e-6 * np.max(np.abs(r["pc_dd"]))
 
 
-def test_5b_input_matrix(decoupled_results):
-    """(5b) with B_f acting on u_bar = [b3^T R b3 T; tau] equals (4b) / the EoM; the printed B_f does not."""
-    name, r, (q, qd, u, delta) = decoupled_results
+def test_5b_input_matrix(checks):
+    """(5b), B_f acting on u_bar = [b3^T R b3 T; tau], equals (4b) / the EoM; the printed B_f does not."""
+    name, r, _ = checks
     assert_close(r["rhs_5b"], r["lhs_f"], 1e-10)
     if name == "no_arm":
         return  # S = 0: the lower-left block vanishes either way
-    # States are tilted (roll/pitch up to 1.3 rad): the printed form is off by S^T R b3 T (b3^T R b3 - 1)
-    # in the rotational rows (the first row, m_L (p_c,z'' + g), is the same in both).
+    # The printed form is off by S^T R b3 T (b3^T R b3 - 1) in the rotational rows
+    # (the first row, m_L (p_c,z'' + g), is the same in both).
     scale = np.max(np.abs(r["lhs_f"][:, 1:]))
     err = np.max(np.abs(r["rhs_5b_printed"] - r["lhs_f"])[:, 1:], axis=1)
     assert np.max(err) > 1e-2 * scale
-    assert np.median(err) > 1e-6 * scale
+    assert np.all(err[1:] > 1e-8 * scale)  # every tilted sample (sample 0 is level)
+    # Level state: b3^T R b3 = 1 and both forms agree; the same state tilted 0.5 rad does not.
+    assert_close(r["rhs_5b_printed"][0], r["lhs_f"][0], 1e-10)
+    assert np.max(np.abs(r["rhs_5b_printed"][1] - r["lhs_f"][1])[1:]) > 1e-2 * np.max(np.abs(r["lhs_f"][1, 1:]))
 
 
-def test_5b_printed_form_agrees_when_level(paper):
-    """Sanity for the test above: at zero roll/pitch b3^T R b3 = 1 and both forms agree."""
-    model, params = paper
-    q = jnp.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.4, 0.3, -0.5])
-    qd = jnp.array([0.1, 0.2, -0.1, 0.3, -0.2, 0.1, 1.0, -0.5])
-    u = jnp.array([30.0, 0.1, -0.2, 0.05, 0.3, -0.1])
-    delta = jnp.array([0.5, -0.3, 1.0, 0.01, 0.02, -0.01, 0.03, 0.02])
-    r = decoupled_check(model, params, q, qd, u, delta)
-    assert_close(r["rhs_5b_printed"], r["lhs_f"], 1e-10)
-    tilted = decoupled_check(model, params, q.at[3].set(0.5), qd, u, delta)
-    assert_close(tilted["rhs_5b"], tilted["lhs_f"], 1e-10)
-    err = np.max(np.abs(tilted["rhs_5b_printed"] - tilted["lhs_f"])[1:])
-    assert err > 1e-2 * np.max(np.abs(tilted["lhs_f"][1:]))
+def test_cr_rdot_independent_of_com_velocity(checks):
+    """C_r~ r' depends on (r, r') only: a different p_dot (hence p_c') at fixed r' leaves it unchanged."""
+    _, r, _ = checks
+    assert np.min(np.max(np.abs(r["com_velocity"] - r["com_velocity_other"]), axis=1)) > 0.1  # p_c' changed
+    assert np.max(np.abs(r["Cr_rdot"])) > 1e-2
+    assert_close(r["Cr_rdot_other"], r["Cr_rdot"], 1e-12)
 
 
-@pytest.mark.parametrize("name", ARMS)
-def test_cr_rdot_independent_of_com_velocity(name, request, sample_states):
-    """C_r~ r' depends on (r, r') only: changing p_dot (hence p_c') at fixed r' leaves it unchanged."""
-    model, params = model_of(request, name)
-    q, qd, _, _ = sample_states(model, params, np.random.default_rng(15), 30)
-    other = qd.copy()
-    other[:, :3] = np.random.default_rng(16).normal(0.0, 3.0, (30, 3))
+# --------------------------------------------------------------------------- energy
 
-    def parts(q, qd):
-        f = decoupled_form(model, params, q, qd)
-        return f.Cr_rdot, f.com_velocity
 
-    fn = jax.jit(jax.vmap(parts))
-    c1, v1 = fn(q, qd)
-    c2, v2 = fn(q, other)
-    assert np.min(np.max(np.abs(v1 - v2), axis=1)) > 0.1  # p_c' did change
-    assert np.max(np.abs(c1)) > 1e-2
-    assert_close(c2, c1, 1e-12)
+def rk4_energy(model, params, x0, dt, steps):
+    """Classical RK4 on x = [q; qd] with u = 0, Delta = 0 (lax.scan; the four stages are an
+    inner scan so forward_dynamics is compiled once); returns E and the pitch at every step."""
+    n_dof = model.n_dof
+    zero_u = jnp.zeros(model.n_inputs, x0.dtype)
+
+    def f(x):
+        return jnp.concatenate([x[n_dof:], forward_dynamics(model, params, x[:n_dof], x[n_dof:], zero_u)])
+
+    stage_in = jnp.array([0.5, 0.5, 1.0, 0.0]) * dt  # next stage's input: x + stage_in * k
+    weight = jnp.array([1.0, 2.0, 2.0, 1.0]) * dt / 6.0
+
+    def step(x, _):
+        def stage(carry, coeff):
+            y, acc = carry
+            k = f(y)
+            return (x + coeff[0] * k, acc + coeff[1] * k), None
+
+        (_, acc), _ = jax.lax.scan(stage, (x, jnp.zeros_like(x)), jnp.stack([stage_in, weight], axis=1))
+        return x + acc, x + acc
+
+    _, xs = jax.lax.scan(step, x0, None, length=steps)
+    E = jax.vmap(lambda x: energy(model, params, x[:n_dof], x[n_dof:]))(xs)
+    K = jax.vmap(lambda x: 0.5 * x[n_dof:] @ mass_matrix(model, params, x[:n_dof]) @ x[n_dof:])(xs)
+    return E, K, xs
+
+
+@pytest.mark.parametrize(
+    "name, gravity",
+    # Without an arm gravity does not couple to the rotation, so no_arm needs no second case.
+    [("paper", True), ("arm3", True), ("no_arm", True), ("arm3", False)],
+    ids=["paper-gravity", "arm3-gravity", "no_arm-gravity", "arm3-no_gravity"],
+)
+def test_energy_conserved_rk4(name, gravity, request):
+    """2 s of free motion (no thrust, torques or disturbance), dt = 1 ms: E = T + V stays constant."""
+    model, params = request.getfixturevalue(name)
+    if not gravity:
+        model = dataclasses.replace(model, gravity=0.0)
+    rng = np.random.default_rng(11)
+    n = model.n_joints
+    x0 = jnp.asarray(
+        np.concatenate(
+            [
+                [0.1, -0.2, 0.3, 0.3, -0.25, 0.7],
+                rng.uniform(-1.5, 1.5, n),
+                [0.5, -0.3, 2.0, 0.6, -0.4, 0.5],
+                rng.uniform(-6.0, 6.0, n),  # brisk: a 1 % error in C qd drifts E by > 1e-7
+            ]
+        )
+    )
+    E0 = float(energy(model, params, x0[: model.n_dof], x0[model.n_dof :]))
+    E, K, xs = jax.jit(rk4_energy, static_argnums=(0, 3, 4))(model, params, x0, 1e-3, 2000)
+    E, K, xs = np.asarray(E), np.asarray(K), np.asarray(xs)
+    assert np.all(np.isfinite(xs))
+    assert np.all(np.abs(xs[:, 4]) < 1.3), "pitch came near pi/2, where Euler angles are singular"
+    if n:
+        joint_rates = xs[:, model.n_dof + 6 :]
+        assert np.max(np.ptp(joint_rates, axis=0)) > 0.1  # the arm's motion was not trivial
+    drift = np.max(np.abs(E - E0)) / max(abs(E0), np.max(K))
+    assert drift <= 1e-8, f"relative energy drift {drift:.2e}"
+    if gravity:
+        # Free fall: kinetic energy grew by about m_L g^2 t^2 / 2 -- gravity was in play.
+        assert K[-1] - K[0] > 0.5 * float(params.total_mass) * model.gravity**2 * 2.0**2 / 2
 
 
 # --------------------------------------------------------------------------- dtypes and batching
 
 
-@pytest.mark.parametrize("name", ALL)
-def test_float32(name, request, sample_states):
-    model, params = model_of(request, name)
-    q, qd, u, delta = sample_states(model, params, np.random.default_rng(17), 20)
-    fd = jax.jit(jax.vmap(lambda p, *a: forward_dynamics(model, p, *a), in_axes=(None, 0, 0, 0, 0)))
-    ref = np.asarray(fd(params, q, qd, u, delta))
+@pytest.fixture(scope="module")
+def fd_batch():
+    """forward_dynamics vmapped over states, jitted with the model static and params traced."""
+
+    def fn(model, params, q, qd, u, delta):
+        return jax.vmap(lambda *a: forward_dynamics(model, params, *a))(q, qd, u, delta)
+
+    return jax.jit(fn, static_argnums=0)
+
+
+def test_float32(checks, fd_batch):
+    """float32 in, float32 out (x64 is on globally, so everything is cast explicitly)."""
+    _, r, (model, params, q, qd, u, delta) = checks
+    p32 = params.astype(jnp.float32)
     f32 = [np.asarray(x, np.float32) for x in (q, qd, u, delta)]
-    out = fd(params.astype(jnp.float32), *f32)
+    out = fd_batch(model, p32, *f32)
     assert out.dtype == jnp.float32
     out = np.asarray(out, np.float64)
     assert np.all(np.isfinite(out))
+    ref = r["qdd"]
     for k in range(ref.shape[0]):
         np.testing.assert_allclose(out[k], ref[k], rtol=1e-3, atol=1e-3 * np.max(np.abs(ref[k])))
-    # And the other functions keep float32 too.
-    p32, q32, qd32 = params.astype(jnp.float32), jnp.asarray(f32[0][0]), jnp.asarray(f32[1][0])
-    assert mass_matrix(model, p32, q32).dtype == jnp.float32
-    assert decoupled_form(model, p32, q32, qd32).M_r.dtype == jnp.float32
-    assert energy(model, p32, q32, qd32).dtype == jnp.float32
+    # The other entry points keep float32 too (traced only, no compile).
+    q32, qd32, u32, d32 = (jnp.asarray(x[0]) for x in f32)
+    assert jax.eval_shape(lambda: mass_matrix(model, p32, q32)).dtype == jnp.float32
+    assert jax.eval_shape(lambda: energy(model, p32, q32, qd32)).dtype == jnp.float32
+    form = jax.eval_shape(lambda: decoupled_form(model, p32, q32, qd32))
+    assert all(leaf.dtype == jnp.float32 for leaf in jax.tree.leaves(form))
+    acc = jax.eval_shape(lambda: decoupled_accelerations(model, p32, q32, qd32, u32, d32))
+    assert all(leaf.dtype == jnp.float32 for leaf in jax.tree.leaves(acc))
 
 
-@pytest.mark.parametrize("name", ARMS)
-def test_vmap_over_params(name, request, sample_states):
+def test_vmap_over_params(arm3, sample_states):
     """A batch of parameter sets (scaled masses, inertias, CoMs) through vmap equals a loop."""
-    model, params = model_of(request, name)
+    model, params = arm3
     q, qd, u, delta = (x[0] for x in sample_states(model, params, np.random.default_rng(18), 1))
     rng = np.random.default_rng(19)
     batch = []
     for _ in range(8):
-        s = rng.uniform(0.7, 1.3, 4)
+        s = rng.uniform(0.7, 1.3, 5)
         batch.append(
             params._replace(
                 base_mass=params.base_mass * s[0],
                 link_mass=params.link_mass * s[1],
                 link_inertia=params.link_inertia * s[2],
                 base_inertia=params.base_inertia * s[3],
-                link_com=params.link_com * rng.uniform(0.8, 1.2),
+                link_com=params.link_com * s[4],
             )
         )
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *batch)
     fd = jax.jit(lambda p: forward_dynamics(model, p, q, qd, u, delta))
-    batched = np.asarray(jax.vmap(fd)(stacked))
+    batched = np.asarray(jax.jit(jax.vmap(fd))(stacked))
     looped = np.stack([np.asarray(fd(p)) for p in batch])
     assert_close(batched, looped, 1e-12)
     assert np.max(np.abs(looped - looped[0])) > 1e-2 * np.max(np.abs(looped))  # the params mattered

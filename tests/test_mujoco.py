@@ -3,8 +3,10 @@
 The MJCF comes from the same model via ``rise_jax.mjcf.to_mjcf``; MuJoCo cannot take a zero
 principal moment (the paper's link 2), so both sides use ``lift_zero_moments`` params.
 MuJoCo's free joint has qvel = [p_dot (world); omega (body)] = J qd with
-J = blkdiag(I3, Q(phi), I_n); forces and accelerations are converted with rise_jax.mjcf,
-whose conversions are themselves checked against MuJoCo / autodiff below.
+J = blkdiag(I3, Q(phi), I_n). States, the disturbance (a generalised force) and accelerations
+are converted with rise_jax.mjcf, whose conversions are themselves checked against MuJoCo /
+autodiff below; the inputs u are applied the way MuJoCo models them (a wrench on the base,
+torques on the hinges), so B(q) is checked too.
 """
 
 import jax
@@ -15,7 +17,6 @@ import pytest
 
 import rise_jax
 from rise_jax import mjcf
-from rise_jax.dynamics import input_matrix
 from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix, link_frames
 
 MODELS = ["paper", "arm3", "no_arm"]
@@ -46,15 +47,33 @@ def velocity_map(n, q):
     return J
 
 
+def _fd_batch(model, params, q, qd, u, delta):
+    return jax.vmap(lambda *a: rise_jax.forward_dynamics(model, params, *a))(q, qd, u, delta)
+
+
+# Model static (hashed by identity), params traced: one compile per model and batch shape.
+fd_batch = jax.jit(_fd_batch, static_argnums=0)
+
+
 def mujoco_accelerations(m, d, model, q, qd, u, delta):
-    """Our qdd as MuJoCo computes it, sample by sample (q, qd, u, delta stacked on axis 0)."""
-    B = np.asarray(jax.jit(jax.vmap(lambda x: input_matrix(model, x)))(q))
+    """Our qdd as MuJoCo computes it, sample by sample (q, qd, u, delta stacked on axis 0).
+
+    The inputs go in as MuJoCo sees them, independently of our B(q): thrust T b3 and body
+    torque tau_phi as a world-frame wrench on the base (xfrc_applied, at the base CoM), joint
+    torques on the hinge dofs. Only Delta, a generalised force in q coordinates, is converted.
+    """
     out = np.empty_like(q)
     for k in range(q.shape[0]):
         qpos, qvel = mjcf.to_mujoco_state(q[k], qd[k])
         d.qpos[:] = qpos
         d.qvel[:] = qvel
-        d.qfrc_applied[:] = mjcf.to_mujoco_force(q[k], B[k] @ u[k] + delta[k])
+        R = np.asarray(euler_zyx_matrix(jnp.asarray(q[k, 3:6])))
+        d.xfrc_applied[:] = 0.0
+        d.xfrc_applied[1, :3] = R[:, 2] * u[k, 0]
+        d.xfrc_applied[1, 3:] = R @ u[k, 1:4]
+        frc = mjcf.to_mujoco_force(q[k], delta[k])
+        frc[6:] += u[k, 4:]
+        d.qfrc_applied[:] = frc
         mujoco.mj_forward(m, d)
         out[k] = mjcf.from_mujoco_acceleration(q[k], qd[k], d.qacc.copy())
     return out
@@ -75,8 +94,7 @@ def test_forward_dynamics_matches_mujoco(name, request, sample_states):
     m, d = mujoco_model(model, params)
     q, qd, u, delta = sample_states(model, params, np.random.default_rng(1), SAMPLES)
 
-    fd = jax.jit(jax.vmap(lambda *a: rise_jax.forward_dynamics(model, params, *a)))
-    ours = np.asarray(fd(q, qd, u, delta))
+    ours = np.asarray(fd_batch(model, params, q, qd, u, delta))
     ref = mujoco_accelerations(m, d, model, q, qd, u, delta)
     assert np.all(np.isfinite(ref)) and np.max(np.abs(ref)) > 1.0
     assert_matches(ours, ref)
@@ -87,9 +105,9 @@ def test_mujoco_comparison_can_fail(arm3, sample_states):
     model, params = arm3
     params = lifted(params)
     m, d = mujoco_model(model, params)
-    q, qd, u, delta = sample_states(model, params, np.random.default_rng(2), 5)
+    q, qd, u, delta = sample_states(model, params, np.random.default_rng(2), SAMPLES)  # same shapes: no recompile
     wrong = params._replace(link_com=params.link_com.at[2, 1].add(1e-3))
-    ours = np.asarray(jax.jit(jax.vmap(lambda *a: rise_jax.forward_dynamics(model, wrong, *a)))(q, qd, u, delta))
+    ours = np.asarray(fd_batch(model, wrong, q, qd, u, delta))
     ref = mujoco_accelerations(m, d, model, q, qd, u, delta)
     assert np.max(np.abs(ours - ref)) / np.max(np.abs(ref)) > 1e3 * TOL
 
@@ -169,7 +187,20 @@ def test_state_and_force_conversions():
             W = R.T @ R_dot
             return jnp.array([W[2, 1], W[0, 2], W[1, 0]])
 
-        _, omega_dot = jax.jvp(body_rate, (jnp.asarray(phi), jnp.asarray(phi_dot)), (jnp.asarray(phi_dot), jnp.asarray(qdd[3:6])))
+        primal = (jnp.asarray(phi), jnp.asarray(phi_dot))
+        _, omega_dot = jax.jvp(body_rate, primal, (jnp.asarray(phi_dot), jnp.asarray(qdd[3:6])))
         qacc = qdd.copy()
         qacc[3:6] = omega_dot
         np.testing.assert_allclose(mjcf.from_mujoco_acceleration(q, qd, qacc), qdd, rtol=1e-12, atol=1e-12)
+
+
+def test_mjcf_model_name_is_escaped(no_arm):
+    """Model names come from files (the ``name`` key or the file stem): quotes, & and < must survive."""
+    import dataclasses
+    import xml.etree.ElementTree as ET
+
+    model, params = no_arm
+    for name in ['arm "v2"', "Tom & Jerry's <arm>"]:
+        xml = mjcf.to_mjcf(dataclasses.replace(model, name=name), params)
+        assert ET.fromstring(xml).get("model") == name
+        mujoco.MjModel.from_xml_string(xml)

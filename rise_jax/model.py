@@ -169,7 +169,20 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
         link_inertia=jnp.asarray(np.array(inertias, dtype=np.float64).reshape(n, 3, 3)),
         link_com=jnp.asarray(np.array(coms, dtype=np.float64).reshape(n, 3)),
     )
+    _check_joint_inertia(model, params, fail)
     return model, params
+
+
+def _check_joint_inertia(model, params, fail):
+    """Every joint must move some inertia (else M is singular: a massless tip link, or a
+    point mass on its own joint axis). Checked on M's diagonal at q = 0."""
+    from rise_jax.dynamics import mass_matrix
+
+    diag = np.diag(np.asarray(mass_matrix(model, params, jnp.zeros(model.n_dof))))
+    scale = max(float(np.max(np.abs(diag))), 1e-300)
+    for j in range(model.n_joints):
+        if not diag[6 + j] > 1e-9 * scale:
+            fail(f"joint {j + 1}", "inertia", "this joint moves no mass or inertia (the mass matrix would be singular)")
 
 
 def _limits(table, n, hover_thrust, fail):

@@ -212,3 +212,17 @@ def test_parse_model_names_source():
             {"base": {"mass": 1.0, "inertia": [1, 1, 1]}, "joints": [{"axis": [1, 0, 0], "inertia": [1, 1, 1]}]},
             source="my-source",
         )
+
+
+@pytest.mark.parametrize(
+    "joint",
+    [
+        "mass = 0.0\ninertia = [0.0, 0.0, 0.0]\ncom = [0.1, 0.0, 0.0]",  # massless tip link
+        "mass = 0.5\ninertia = [0.0, 0.0, 0.0]\ncom = [0.0, 0.0, 0.0]",  # point mass on its own axis
+    ],
+)
+def test_joint_that_moves_nothing_is_rejected(tmp_path, joint):
+    path = tmp_path / "singular.toml"
+    path.write_text(f"[base]\nmass = 1.0\ninertia = [0.1, 0.1, 0.1]\n[[joints]]\naxis = [0.0, 1.0, 0.0]\n{joint}\n")
+    with pytest.raises(ValueError, match=r"joint 1: field 'inertia': this joint moves no mass"):
+        rise_jax.load_model(path)

@@ -1,0 +1,126 @@
+"""Tuning losses over batches of uncertainty draws.
+
+Per draw, with the rollout's integrated squared errors and efforts,
+
+    cost = sum_c w_c int e_c^2 dt  +  w_u sum_j int (u_j - u_hover,j)^2 dt
+
+over the whole-system CoM (x, y, z), the attitude and the joints. A draw that fails
+(NaN, attitude limit, T <= 0) costs ``failure_cost`` with zero gradient, and its
+gradient is dropped: per-draw gradients are taken with ``vmap(value_and_grad)`` and
+only finite ones are averaged, so one bad draw cannot poison the batch with NaNs.
+The batch loss is the mean over draws, or CVaR_alpha (mean of the worst alpha fraction).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rise_jax.references import Scenario
+from rise_jax.rollout import OK, make_rollout
+
+# vmap axes of (z or gains, nominal, draw params, scenario, key): the reference is shared.
+_AXES = (None, None, 0, Scenario(reference=None, disturbance=0), 0)
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    position_weight: tuple[float, float, float] = (1.0, 1.0, 1.0)  # per CoM axis, 1/(m^2 s)
+    attitude_weight: float = 0.1  # per Euler angle, 1/(rad^2 s)
+    joint_weight: float = 0.1  # per joint
+    effort_weight: float = 1e-6  # per input, 1/(N^2 s) (thrust) or 1/(N^2 m^2 s)
+    cvar_alpha: float = 0.0  # 0: mean over draws; 0 < alpha <= 1: mean of the worst alpha fraction
+    failure_cost: float = 1.0  # cost of a failed draw (Table I on scenario 2 costs ~0.01)
+
+    def __post_init__(self):
+        if not 0.0 <= self.cvar_alpha <= 1.0:
+            raise ValueError(f"cvar_alpha must be in [0, 1], got {self.cvar_alpha}")
+        if min(self.position_weight) < 0 or min(self.attitude_weight, self.joint_weight, self.effort_weight) < 0:
+            raise ValueError("loss weights must be >= 0")
+
+
+def draw_cost(metrics, config: LossConfig, n_joints: int):
+    """Weighted cost of one rollout from its Metrics (see module docstring)."""
+    sq = metrics.integrated_squared_error
+    weights = jnp.concatenate(
+        [
+            jnp.asarray(config.position_weight, sq.dtype),
+            jnp.zeros(3, sq.dtype),  # base position: not part of the objective (the CoM is)
+            jnp.full(3, config.attitude_weight, sq.dtype),
+            jnp.full(n_joints, config.joint_weight, sq.dtype),
+        ]
+    )
+    return jnp.sum(weights * sq) + config.effort_weight * jnp.sum(metrics.integrated_squared_effort)
+
+
+def aggregate(costs, config: LossConfig):
+    """Mean, or CVaR: the mean of the ceil(alpha B) largest costs."""
+    if config.cvar_alpha == 0.0:
+        return jnp.mean(costs), jnp.ones_like(costs)
+    k = max(1, int(np.ceil(config.cvar_alpha * costs.shape[0])))
+    threshold = jnp.sort(costs)[-k]
+    tail = (costs >= threshold).astype(costs.dtype)
+    return jnp.sum(tail * costs) / jnp.sum(tail), tail
+
+
+class BatchInfo(NamedTuple):
+    costs: jnp.ndarray  # (B,)
+    ok: jnp.ndarray  # (B,) bool, rollout ok and finite gradient
+    metrics: object  # stacked Metrics
+
+
+def _batched_scenario(scenario, disturbances):
+    return scenario._replace(disturbance=disturbances)
+
+
+def make_batch_loss(model, controller: str, param, settings, config: LossConfig):
+    """Jitted ``loss_and_grad(z, nominal, draw_params, scenario, disturbances, keys)``.
+
+    ``draw_params`` / ``disturbances`` / ``keys`` are batched on axis 0 (B draws); the
+    reference is shared. Returns ``(loss, grad_z, BatchInfo)``.
+    """
+    rollout = make_rollout(model, controller, settings)
+    n = model.n_joints
+
+    def one(z, nominal, params, scenario, key):
+        metrics = rollout(params, nominal, param.to_gains(z), scenario, key).metrics
+        cost = draw_cost(metrics, config, n)
+        ok = (metrics.status == OK) & jnp.isfinite(cost)
+        return jnp.where(ok, cost, config.failure_cost), (metrics, ok)
+
+    per_draw = jax.vmap(jax.value_and_grad(one, has_aux=True), in_axes=_AXES)
+
+    def loss_and_grad(z, nominal, draw_params, scenario, disturbances, keys):
+        scenarios = _batched_scenario(scenario, disturbances)
+        (costs, (metrics, ok)), grads = per_draw(z, nominal, draw_params, scenarios, keys)
+        ok = ok & jnp.all(jnp.isfinite(grads), axis=1)
+        loss, tail = aggregate(costs, config)
+        weight = tail * ok
+        safe = jnp.where(ok[:, None], grads, 0.0)
+        grad = jnp.sum(weight[:, None] * safe, axis=0) / jnp.maximum(jnp.sum(weight), 1.0)
+        return loss, grad, BatchInfo(costs, ok, metrics)
+
+    return jax.jit(loss_and_grad)
+
+
+def make_batch_evaluation(model, controller: str, settings, config: LossConfig):
+    """Jitted ``evaluate(gains, nominal, draw_params, scenario, disturbances, keys) -> (costs, metrics)``."""
+    rollout = make_rollout(model, controller, settings)
+    n = model.n_joints
+
+    def one(gains, nominal, params, scenario, key):
+        metrics = rollout(params, nominal, gains, scenario, key).metrics
+        cost = draw_cost(metrics, config, n)
+        ok = (metrics.status == OK) & jnp.isfinite(cost)
+        return jnp.where(ok, cost, config.failure_cost), metrics
+
+    batched = jax.vmap(one, in_axes=_AXES)
+
+    def evaluate(gains, nominal, draw_params, scenario, disturbances, keys):
+        return batched(gains, nominal, draw_params, _batched_scenario(scenario, disturbances), keys)
+
+    return jax.jit(evaluate)

@@ -1,0 +1,126 @@
+"""Gains <-> an unconstrained vector the optimisers move.
+
+Every free diagonal entry g of a controller's gains becomes one real z:
+
+    no upper bound:   g = lower + exp(z)                       (positivity by construction)
+    upper bound:      g = exp(log lower + (log upper - log lower) sigmoid(z))
+
+Log scale because the gains span five decades (Lambda_f3 = 0.01 ... K_fp = 3200): an Adam
+step then changes every gain by a similar *relative* amount. Frozen entries keep their
+initial value. With ``enforce_theorem2`` the RISE entries Lambda_u2 / Lambda_f2 get the
+lower bound 0.5 (1 + margin), so 2 Lambda_2 > I holds at every iterate (Theorem 2); an
+initial point below it (Table I's joint channels) is projected and the projection reported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from rise_jax.gains import GAIN_SPECS
+
+DEFAULT_LOWER = 1e-6
+
+
+@dataclass(frozen=True)
+class Bounds:
+    lower: float = DEFAULT_LOWER
+    upper: float | None = None
+
+
+class GainParametrization:
+    """Maps gains dicts to flat unconstrained vectors and back (see module docstring)."""
+
+    def __init__(
+        self,
+        controller: str,
+        initial: dict,
+        frozen: tuple[str, ...] = (),
+        bounds: dict[str, Bounds] | None = None,
+        enforce_theorem2: bool = False,
+        theorem2_margin: float = 0.02,
+    ):
+        if controller not in GAIN_SPECS:
+            raise ValueError(f"unknown controller {controller!r}")
+        unknown = [name for name in list(frozen) + list(bounds or {}) if name not in GAIN_SPECS[controller]]
+        if unknown:
+            raise ValueError(f"unknown gain names for {controller}: {', '.join(unknown)}")
+        self.controller = controller
+        self.names = [name for name in GAIN_SPECS[controller] if name not in frozen]
+        self.frozen = {name: jnp.asarray(initial[name]) for name in frozen}
+        self.shapes = {name: np.shape(initial[name]) for name in self.names}
+        bounds = dict(bounds or {})
+        if enforce_theorem2 and controller == "rise":
+            for name in ("Lambda_u2", "Lambda_f2"):
+                old = bounds.get(name, Bounds())
+                bounds[name] = Bounds(max(old.lower, 0.5 * (1 + theorem2_margin)), old.upper)
+        self.bounds = {name: bounds.get(name, Bounds()) for name in self.names}
+        for name, b in self.bounds.items():
+            if not b.lower > 0 or (b.upper is not None and not b.upper > b.lower):
+                raise ValueError(f"bounds of {name} must satisfy 0 < lower < upper, got {b}")
+        self.projected: list[str] = []  # entries the initial point had to be moved for
+        self.initial_z = self.to_z(initial)
+
+    @property
+    def size(self) -> int:
+        return int(sum(int(np.prod(s)) if s else 1 for s in self.shapes.values()))
+
+    def to_z(self, gains: dict) -> jnp.ndarray:
+        """Unconstrained vector of ``gains`` (entries outside their bounds are projected in)."""
+        parts = []
+        for name in self.names:
+            b = self.bounds[name]
+            g = np.atleast_1d(np.asarray(gains[name], dtype=np.float64))
+            lo, hi = b.lower, b.upper
+            inside_lo = lo * (1 + 1e-3) + 1e-12
+            if np.any(g < inside_lo) or (hi is not None and np.any(g > hi * (1 - 1e-3))):
+                self.projected.append(name)
+            if hi is None:
+                g = np.maximum(g, inside_lo)
+                parts.append(np.log(g - lo))
+            else:
+                g = np.clip(g, inside_lo, hi * (1 - 1e-3))
+                frac = (np.log(g) - np.log(lo)) / (np.log(hi) - np.log(lo))
+                parts.append(np.log(frac) - np.log1p(-frac))
+        return jnp.asarray(np.concatenate(parts) if parts else np.zeros(0))
+
+    def to_gains(self, z) -> dict:
+        """Gains dict (jnp, differentiable in z) of an unconstrained vector."""
+        gains = dict(self.frozen)
+        offset = 0
+        for name in self.names:
+            shape = self.shapes[name]
+            size = int(np.prod(shape)) if shape else 1
+            piece = z[offset : offset + size]
+            offset += size
+            b = self.bounds[name]
+            if b.upper is None:
+                g = b.lower + jnp.exp(piece)
+            else:
+                a, c = np.log(b.lower), np.log(b.upper)
+                g = jnp.exp(a + (c - a) * jax_sigmoid(piece))
+            gains[name] = g.reshape(shape)
+        return gains
+
+
+def jax_sigmoid(x):
+    return 1.0 / (1.0 + jnp.exp(-x))
+
+
+def parse_bounds(items: list[str]) -> dict[str, Bounds]:
+    """``["K_up=0.1:100", "Lambda_f3=0.001:"]`` -> bounds (CLI syntax NAME=LOWER:UPPER)."""
+    bounds = {}
+    for item in items:
+        name, sep, rng = item.partition("=")
+        lo, colon, hi = rng.partition(":")
+        if not sep or not colon:
+            raise ValueError(f"bound {item!r} must look like NAME=LOWER:UPPER (either side may be empty)")
+        try:
+            lower = float(lo) if lo else DEFAULT_LOWER
+            upper = float(hi) if hi else None
+        except ValueError:
+            raise ValueError(f"bound {item!r}: LOWER and UPPER must be numbers") from None
+        bounds[name.strip()] = Bounds(lower, upper)
+    return bounds

@@ -56,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--controller", choices=("rise", "dob", "asmc"), default="rise")
     sim.add_argument("--gains", default=None, help="gains JSON (default: the controller's shipped gains)")
     sim.add_argument("--out", required=True, help="output folder")
+    from tuning.cli import add_parser as add_tune
+
+    add_tune(sub)
     return parser
 
 
@@ -64,13 +67,17 @@ def main(argv=None) -> int:
     try:
         if args.command == "simulate":
             return _simulate(args)
+        if args.command == "tune":
+            from tuning.cli import run as run_tune
+
+            return run_tune(args)
     except UsageError as exc:
         print(f"rise-jax {args.command}: error: {exc}", file=sys.stderr)
         return 2
     return 2
 
 
-def load_problem(args, controller: str):
+def load_problem(args, controller: str, warn: bool = True):
     """Resolve model, scenario, gains and settings from parsed args (raises UsageError)."""
     import jax
 
@@ -110,7 +117,7 @@ def load_problem(args, controller: str):
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     violations = theorem2_violations(controller, gains, model.n_joints)
-    if violations:
+    if violations and warn:
         print(f"warning: gains violate Theorem 2's 2*Lambda_2 > 1 on {', '.join(violations)}", file=sys.stderr)
     from rise_jax.controllers import ControlSettings
 

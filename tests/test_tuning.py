@@ -1,0 +1,159 @@
+"""Gain tuning (issue #5): parametrisation, batch-loss gradients, checkpointing, resume, baselines."""
+
+import csv
+import json
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rise_jax
+from rise_jax.gains import default_gains
+from rise_jax.references import paper_scenario
+from rise_jax.rollout import SimSettings
+from rise_jax.uncertainty import UncertaintySpec
+from tuning.loss import LossConfig, make_batch_loss
+from tuning.optimize import Problem, RunFiles, TuneConfig, Tuner, run_tuning
+from tuning.parametrize import Bounds, GainParametrization
+
+SETTINGS = SimSettings(duration=0.3, saturate=True, checkpoint_every=100)
+
+
+@pytest.fixture(scope="module")
+def problem():
+    model, nominal = rise_jax.paper_model()
+    return Problem(model, nominal, paper_scenario(2), "rise", default_gains("rise"), SETTINGS, UncertaintySpec())
+
+
+@pytest.fixture(scope="module")
+def tuner(problem):
+    config = TuneConfig(iterations=4, draws=3, heldout_draws=3, eval_every=2, lr=0.1)
+    return Tuner(problem, config, GainParametrization("rise", problem.initial_gains, enforce_theorem2=True))
+
+
+def test_parametrization_round_trip_bounds_freeze_and_theorem2():
+    gains = default_gains("rise")
+    param = GainParametrization(
+        "rise", gains, frozen=("K_up",), bounds={"K_fp": Bounds(50.0, 1000.0)}, enforce_theorem2=True
+    )
+    back = param.to_gains(param.initial_z)
+    assert "K_up" not in param.names and np.array_equal(back["K_up"], gains["K_up"])
+    np.testing.assert_allclose(back["K_ud"], gains["K_ud"], rtol=1e-9)
+    # Table I's joint Lambda_f2 = 0.1 violates 2 Lambda_2 > 1: projected and reported.
+    assert "Lambda_f2" in param.projected
+    assert np.all(2 * np.asarray(back["Lambda_f2"]) > 1)
+    # Any z keeps positivity, the bounds and Theorem 2.
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        g = param.to_gains(jnp.asarray(rng.normal(scale=5.0, size=param.size)))
+        assert all(np.all(np.asarray(v) > 0) for v in g.values())
+        assert np.all((np.asarray(g["K_fp"]) >= 50.0) & (np.asarray(g["K_fp"]) <= 1000.0))
+        assert np.all(2 * np.asarray(g["Lambda_u2"]) > 1) and np.all(2 * np.asarray(g["Lambda_f2"]) > 1)
+
+
+def test_batch_loss_gradient_matches_finite_differences(tuner):
+    """d(mean loss)/dz, smooth sign, f64: central differences to 1e-4 relative on several entries."""
+    z = tuner.param.initial_z
+    loss, grad, info = tuner.loss_and_grad(z, 0)
+    assert bool(jnp.all(info.ok))
+    value = lambda zz: float(tuner.loss_and_grad(zz, 0)[0])  # noqa: E731
+    for i in (0, 3, 7, 12, 20, 33, 45):
+        h = 1e-5
+        fd = (value(z.at[i].add(h)) - value(z.at[i].add(-h))) / (2 * h)
+        assert abs(float(grad[i]) - fd) <= 1e-4 * max(abs(fd), 1e-10), (i, float(grad[i]), fd)
+
+
+def test_checkpointed_gradient_equals_plain(problem, tuner):
+    """jax.checkpoint over 100-step chunks changes memory, not the gradient."""
+    z = tuner.param.initial_z
+    draws, keys = tuner.training_draws(0)
+    args = (z, problem.nominal, draws.params, problem.scenario, draws.disturbance, keys)
+    plain_settings = replace(tuner.train_settings(tuner.config.eps), checkpoint_every=0)
+    plain = make_batch_loss(problem.model, "rise", tuner.param, plain_settings, problem.loss)
+    _, g_ck, _ = tuner.loss_and_grad(z, 0)
+    _, g_plain, _ = plain(*args)
+    np.testing.assert_allclose(g_ck, g_plain, rtol=1e-10, atol=1e-14)
+
+
+def test_divergent_draw_does_not_poison_the_gradient(problem, tuner):
+    z = tuner.param.initial_z
+    draws, keys = tuner.training_draws(0)
+    params = draws.params._replace(link_mass=draws.params.link_mass.at[0].multiply(40.0))
+    params = params._replace(base_mass=params.base_mass.at[0].multiply(0.05))
+    fn = tuner._train_fns[tuner.config.eps]
+    loss, grad, info = fn(z, problem.nominal, params, problem.scenario, draws.disturbance, keys)
+    ok = np.asarray(info.ok)
+    assert not ok[0] and ok[1:].all()
+    assert np.all(np.isfinite(np.asarray(grad)))
+    assert float(info.costs[0]) == problem.loss.failure_cost
+
+
+def test_short_adam_run_lowers_heldout_cost_and_resume_continues(tmp_path, tuner):
+    tuner.rollouts = 0
+    full = run_tuning(tuner, RunFiles(tmp_path / "full", "rise"), log=lambda *_: None)
+    initial = full["history"][0]["best_heldout_cost"]
+    assert full["best"]["cost"] < tuner.evaluate_heldout(tuner.param.to_gains(tuner.param.initial_z))["mean_cost"]
+    assert full["rollouts"] == 4 * 3
+    del initial
+
+    # Interrupted after 2 iterations, then resumed: the same history and the same gains.
+    tuner.rollouts = 0
+    half = replace(tuner.config, iterations=2)
+    files = RunFiles(tmp_path / "resumed", "rise")
+    tuner.config = half
+    run_tuning(tuner, files, log=lambda *_: None)
+    tuner.config = replace(half, iterations=4)
+    resumed = run_tuning(tuner, files, resume=True, log=lambda *_: None)
+    tuner.config = replace(half, iterations=4)
+    got = [r["train_loss"] for r in resumed["history"]]
+    want = [r["train_loss"] for r in full["history"]]
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    for name in full["best_gains"]:
+        np.testing.assert_allclose(resumed["best_gains"][name], full["best_gains"][name], rtol=1e-12)
+    with open(files.out / "history.csv") as f:
+        assert [int(r["iteration"]) for r in csv.DictReader(f)] == [0, 1, 2, 3]
+
+
+@pytest.mark.parametrize("method", ["cmaes", "random"])
+def test_derivative_free_baselines_respect_the_rollout_budget(tmp_path, tuner, method):
+    tuner.rollouts = 0
+    config = tuner.config
+    tuner.config = replace(config, method=method, popsize=2, iterations=4)
+    try:
+        result = run_tuning(tuner, RunFiles(tmp_path / method, "rise"), log=lambda *_: None)
+    finally:
+        tuner.config = config
+    assert 0 < result["rollouts"] <= 4 * 3
+    assert np.isfinite(result["best"]["cost"])
+
+
+def test_cvar_is_the_mean_of_the_worst_draws():
+    from tuning.loss import aggregate
+
+    costs = jnp.asarray([1.0, 5.0, 2.0, 4.0, 3.0])
+    value, tail = aggregate(costs, LossConfig(cvar_alpha=0.4))
+    assert float(value) == pytest.approx(4.5)
+    assert np.asarray(tail).tolist() == [0, 1, 0, 1, 0]
+
+
+def test_tune_cli_writes_report(tmp_path, capsys):
+    from rise_jax.cli import main
+
+    out = tmp_path / "tune"
+    argv = ["tune", "--duration", "0.2", "--draws", "2", "--heldout-draws", "2", "--iterations", "2", "--eval-every", "1",
+            "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    report = json.loads((out / "report.json").read_text())
+    for side in ("initial", "tuned"):
+        for key in ("mean_cost", "p95_cost", "success_rate", "success_ci", "median_final_rms_position_error_m"):
+            assert key in report[side]
+    assert report["rollouts_used"] == 4 and report["wall_time_s"] > 0
+    assert (out / "gains.json").exists() and (out / "learning_curves.png").stat().st_size > 1000
+    capsys.readouterr()
+    for bad, needle in ((["--draws", "0"], "--draws"), (["--cvar", "2"], "--cvar"), (["--resume"], "no checkpoint"),
+                        (["--freeze", "K_zz"], "unknown gain"), (["--bound", "K_up=abc"], "LOWER:UPPER")):  # fmt: skip
+        code = main(["tune", "--out", str(tmp_path / "bad")] + bad)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and needle in err[0], (bad, err)

@@ -42,8 +42,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eps", type=_positive_float, default=1e-2, help="width of the smooth sign")
     p.add_argument("--filter-wn", type=_positive_float, default=100.0, help="command filter wn, rad/s")
     p.add_argument(
-        "--attitude-reference", choices=("filtered", "raw"), default="filtered",
-        help="desired roll/pitch: command-filter output or eq. (9) directly",
+        "--attitude-reference", choices=("auto", "filtered", "raw"), default="auto",
+        help="desired roll/pitch: eq. (9) directly (raw), the command filter's output, or the controller's choice",
     )
     p.add_argument("--float32", action="store_true", help="simulate in float32 (default float64)")
 

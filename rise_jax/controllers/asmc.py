@@ -45,4 +45,6 @@ def _asmc_law(sub: str) -> ChannelLaw:
 
 
 def asmc_controller(model, settings: ControlSettings = ControlSettings()):
-    return make_cascade("asmc", model, settings, _asmc_law("u"), _asmc_law("f"))
+    # K sgn(s) makes the virtual input jump every control period, and eq. (9) passes the jump
+    # to roll/pitch_d: the attitude channels track the command filter's output instead.
+    return make_cascade("asmc", model, settings, _asmc_law("u"), _asmc_law("f"), attitude_reference="filtered")

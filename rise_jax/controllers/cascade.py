@@ -44,12 +44,14 @@ class ControlSettings:
     filter_wn: float = 100.0  # rad/s, natural frequency of the roll/pitch command filter
     filter_zeta: float = 1.0  # damping ratio of the command filter
     # Desired roll/pitch fed to the attitude channels: "filtered" = the filter's x1 (lags
-    # eq. (9) by ~2 zeta / wn), "raw" = eq. (9) itself, the filter giving only x2 and x2'.
-    attitude_reference: str = "filtered"
+    # eq. (9) by ~2 zeta / wn), "raw" = eq. (9) itself, the filter giving only x2 and x2';
+    # "auto" = the controller's own choice: raw where its virtual input is continuous
+    # (RISE: sgn only inside the integral; DOB), filtered where it jumps (ASMC's K sgn(s)).
+    attitude_reference: str = "auto"
 
     def __post_init__(self):
-        if self.attitude_reference not in ("filtered", "raw"):
-            raise ValueError(f"attitude_reference must be 'filtered' or 'raw', got {self.attitude_reference!r}")
+        if self.attitude_reference not in ("auto", "filtered", "raw"):
+            raise ValueError(f"attitude_reference must be 'auto', 'filtered' or 'raw', got {self.attitude_reference!r}")
         if self.sign not in ("exact", "smooth"):
             raise ValueError(f"sign must be 'exact' or 'smooth', got {self.sign!r}")
         for name in ("dt", "sign_eps", "filter_wn", "filter_zeta"):
@@ -169,12 +171,18 @@ class Controller(NamedTuple):
     step: Callable  # (gains, nominal, state, t, q, qd, reference) -> (u, CascadeState, ControlLog)
 
 
-def make_cascade(name: str, model, settings: ControlSettings, law_u: ChannelLaw, law_f: ChannelLaw) -> Controller:
-    """Assemble a controller from two channel laws (see module docstring)."""
+def make_cascade(
+    name: str, model, settings: ControlSettings, law_u: ChannelLaw, law_f: ChannelLaw, attitude_reference: str = "raw"
+) -> Controller:
+    """Assemble a controller from two channel laws (see module docstring).
+
+    ``attitude_reference`` is the law's choice used when ``settings.attitude_reference`` is "auto".
+    """
     sign = make_sign(settings)
     filt_a, filt_b = (jnp.asarray(x) for x in command_filter_matrices(settings))
     wn, zeta = settings.filter_wn, settings.filter_zeta
-    use_raw = settings.attitude_reference == "raw"
+    reference = attitude_reference if settings.attitude_reference == "auto" else settings.attitude_reference
+    use_raw = reference == "raw"
 
     def channels(nominal, t, q, qd, reference, attitude, attitude_rate, attitude_acc):
         form = decoupled_form(model, nominal, q, qd)

@@ -1,0 +1,125 @@
+"""Summary statistics of Monte Carlo results: binomial rates with exact intervals, quantiles.
+
+Plain numpy/scipy on host arrays (no JAX): these run once on the gathered results.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.stats import beta
+
+
+def _check_confidence(confidence) -> float:
+    if isinstance(confidence, bool) or not isinstance(confidence, (int, float)) or not 0 < confidence < 1:
+        raise ValueError(f"confidence must be a number strictly between 0 and 1, got {confidence!r}")
+    return float(confidence)
+
+
+def clopper_pearson(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) two-sided interval for a binomial proportion.
+
+    With alpha = 1 - confidence and k successes in n trials,
+
+        low  = Beta^{-1}(alpha/2;     k,     n - k + 1)   (0 when k = 0)
+        high = Beta^{-1}(1 - alpha/2; k + 1, n - k)       (1 when k = n)
+
+    i.e. the p at which P(X >= k | p) = alpha/2, resp. P(X <= k | p) = alpha/2. The
+    coverage is at least ``confidence`` for every true p (conservative).
+
+    Args:
+        successes: k, an integer in [0, n]. trials: n >= 1. confidence: in (0, 1).
+    Returns:
+        (low, high), floats in [0, 1].
+    """
+    k, n = int(successes), int(trials)
+    if k != successes or n != trials or n < 1 or not 0 <= k <= n:
+        raise ValueError(f"need integers 0 <= successes <= trials, trials >= 1; got {successes!r} of {trials!r}")
+    alpha = 1.0 - _check_confidence(confidence)
+    low = 0.0 if k == 0 else float(beta.ppf(alpha / 2, k, n - k + 1))
+    high = 1.0 if k == n else float(beta.ppf(1 - alpha / 2, k + 1, n - k))
+    return low, high
+
+
+def proportion(successes: int, trials: int, confidence: float = 0.95) -> dict:
+    """``{"successes", "trials", "rate", "ci": [low, high], "confidence"}`` (Clopper-Pearson)."""
+    low, high = clopper_pearson(successes, trials, confidence)
+    return {
+        "successes": int(successes),
+        "trials": int(trials),
+        "rate": successes / trials,
+        "ci": [low, high],
+        "confidence": float(confidence),
+    }
+
+
+def describe(values) -> dict:
+    """``{"count", "mean", "median", "p95", "max"}`` of the finite entries of ``values``.
+
+    p95 is numpy's default (linear-interpolation) 95th percentile. With no finite value
+    every statistic is None (JSON null), never NaN.
+    """
+    x = np.asarray(values, dtype=np.float64).ravel()
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"count": 0, "mean": None, "median": None, "p95": None, "max": None}
+    return {
+        "count": int(x.size),
+        "mean": float(np.mean(x)),
+        "median": float(np.median(x)),
+        "p95": float(np.percentile(x, 95)),
+        "max": float(np.max(x)),
+    }
+
+
+def summarize(ok, values: dict, tolerances: dict | None = None, confidence: float = 0.95) -> dict:
+    """Success rate, per-metric statistics over successful draws, fractions within tolerance.
+
+    Args:
+        ok: (N,) bool, the draws that succeeded.
+        values: metric name -> (N,) per-draw values (e.g. from
+            ``rise_jax.montecarlo.scalar_metrics``).
+        tolerances: metric name -> threshold; a draw meets it when it succeeded and its
+            value is <= the threshold (failed draws never do). With several, ``"all"``
+            counts the draws that meet every one.
+        confidence: level of every Clopper-Pearson interval.
+    Returns:
+        ``{"draws", "successes", "success_rate", "success_ci", "confidence",
+        "metrics": {name: describe(...)}, "tolerances": {name: {"threshold", ...proportion}}}``.
+    """
+    confidence = _check_confidence(confidence)
+    ok = np.asarray(ok, dtype=bool).ravel()
+    n = int(ok.size)
+    if n == 0:
+        raise ValueError("no draws to summarise")
+    k = int(ok.sum())
+    rate = proportion(k, n, confidence)
+    out = {
+        "draws": n,
+        "successes": k,
+        "success_rate": rate["rate"],
+        "success_ci": rate["ci"],
+        "confidence": confidence,
+        "metrics": {},
+        "tolerances": {},
+    }
+    for name, v in values.items():
+        v = np.asarray(v, dtype=np.float64).ravel()
+        if v.shape != ok.shape:
+            raise ValueError(f"metric {name} has {v.size} values for {n} draws")
+        out["metrics"][name] = describe(v[ok])
+    tolerances = tolerances or {}
+    meets_all = ok.copy()
+    for name, threshold in tolerances.items():
+        if name not in values:
+            raise ValueError(f"tolerance on unknown metric {name!r}; metrics: {', '.join(values)}")
+        if not (isinstance(threshold, (int, float)) and math.isfinite(threshold) and threshold >= 0):
+            raise ValueError(f"tolerance on {name} must be a finite number >= 0, got {threshold!r}")
+        v = np.asarray(values[name], dtype=np.float64).ravel()
+        meets = ok & np.isfinite(v) & (v <= threshold)
+        meets_all &= meets
+        out["tolerances"][name] = {"threshold": float(threshold), **proportion(int(meets.sum()), n, confidence)}
+    if len(tolerances) > 1:
+        out["tolerances"]["all"] = {"threshold": None, **proportion(int(meets_all.sum()), n, confidence)}
+    return out

@@ -12,7 +12,6 @@ Loading it gives two objects:
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -20,6 +19,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
+
+from rise_jax.textfiles import read_toml
 
 PAPER_MODEL_FILE = "paper_arm.toml"
 
@@ -83,15 +84,7 @@ def paper_model() -> tuple[ArmModel, PhysicalParams]:
 
 def load_model(path) -> tuple[ArmModel, PhysicalParams]:
     """Read and validate a model file; raises one ``ValueError`` naming file, joint, field."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read model file ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML ({exc})") from None
-    return parse_model(doc, source=str(path))
+    return parse_model(read_toml(path, "model"), source=str(path))
 
 
 _TOP_KEYS = {"gravity", "base", "joints", "name", "limits"}

@@ -44,11 +44,11 @@ paper's 2-joint arm) and ``figure_eight.toml`` (a figure-eight in x-y with a yaw
 from __future__ import annotations
 
 import math
-import tomllib
 from importlib import resources
 from pathlib import Path
 
 from rise_jax.references import Scenario, Sinusoids, disturbance_channel_names, reference_channel_names, sinusoids
+from rise_jax.textfiles import read_toml
 
 __all__ = ["load_scenario", "parse_scenario", "shipped_scenario", "SHIPPED_SCENARIOS"]
 
@@ -73,17 +73,7 @@ def load_scenario(path, n_joints: int, dtype=None) -> tuple[Scenario, float | No
     Returns ``(scenario, duration)``; ``duration`` (s) is None when the file gives none.
     Raises one ``ValueError`` naming the file, the channel and the field.
     """
-    path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read scenario file ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise ValueError(f"{path}: not a text file (a scenario file is UTF-8 TOML)") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML ({exc})") from None
-    return parse_scenario(doc, n_joints, source=str(path), dtype=dtype)
+    return parse_scenario(read_toml(path, "scenario"), n_joints, source=str(path), dtype=dtype)
 
 
 def parse_scenario(

@@ -56,9 +56,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--controller", choices=("rise", "dob", "asmc"), default="rise")
     sim.add_argument("--gains", default=None, help="gains JSON (default: the controller's shipped gains)")
     sim.add_argument("--out", required=True, help="output folder")
+    from rise_jax.montecarlo_cli import add_parser as add_montecarlo
     from rise_jax.theory_cli import add_parser as add_check
     from tuning.cli import add_parser as add_tune
 
+    add_montecarlo(sub)
     add_tune(sub)
     add_check(sub)
     return parser
@@ -73,6 +75,10 @@ def main(argv=None) -> int:
             from tuning.cli import run as run_tune
 
             return run_tune(args)
+        if args.command == "montecarlo":
+            from rise_jax.montecarlo_cli import run as run_montecarlo
+
+            return run_montecarlo(args)
         if args.command == "check-gains":
             from rise_jax.theory_cli import run as run_check
 

@@ -55,11 +55,12 @@ def test_draw_i_is_the_same_on_any_batch_split(paper):
     spec = UncertaintySpec("uniform", 0.3, com_offset=0.01, disturbance_amplitude=0.2, disturbance_phase=0.3)
     sampler = _sampler(model, nominal, spec)
     whole = sampler(KEY, np.arange(10))
-    parts = [sampler(KEY, idx) for idx in (np.arange(0, 3), np.arange(3, 10), np.array([7, 2]))]
+    order = np.array([7, 2, 9, 0, 5, 1, 8, 3, 6, 4])
+    parts = [sampler(KEY, idx) for idx in (np.arange(0, 3), np.arange(3, 10), order)]
     joined = jax.tree.map(lambda a, b: np.concatenate([a, b]), parts[0], parts[1])
     for a, b, c in zip(jax.tree.leaves(whole), jax.tree.leaves(joined), jax.tree.leaves(parts[2])):
         np.testing.assert_array_equal(a, b)
-        np.testing.assert_array_equal(np.asarray(a)[[7, 2]], c)
+        np.testing.assert_array_equal(np.asarray(a)[order], c)
     # The unbatched sampler agrees (to rounding: XLA may fuse a different program differently).
     single = jax.jit(make_sampler(nominal, _disturbance(model), spec))(KEY, 7)
     for a, b in zip(jax.tree.leaves(whole), jax.tree.leaves(single)):

@@ -1,0 +1,443 @@
+"""Monte Carlo robustness: the rollout vmapped over uncertainty draws, in chunks, sharded.
+
+One Monte Carlo run of a controller is
+
+    for each chunk of K draw indices i:
+        draws_i   = sample(fold_in(key, i))                      (rise_jax.uncertainty)
+        metrics_i = vmap(rollout)(draws_i.params, nominal, gains, (reference, draws_i.disturbance))
+
+The controller always uses the nominal parameters; only the plant (and, if asked, the
+disturbance) is drawn. Every draw's key depends on its index only, so the draws -- and
+therefore the results -- do not depend on the chunk size or the number of devices;
+runs of several controllers with the same seed see the same plants (paired comparison).
+
+**Sharding.** The draw axis of each chunk is split over a 1-D :class:`jax.sharding.Mesh`
+(axis ``"draws"``, default: all of ``jax.devices()``) with ``NamedSharding``; nominal
+parameters, gains and reference are replicated. A chunk is padded up to a multiple of the
+device count (the padding draws are the next indices of the stream, computed and
+dropped), so one compiled program serves every chunk. With one device this is a plain
+vmapped jit. Multi-host: call ``jax.distributed.initialize()`` in every process before
+using this module and run the same command in each; ``jax.devices()`` is then the global
+device list, inputs are built with ``jax.make_array_from_callback`` and results are
+gathered with ``multihost_utils.process_allgather``, so every process returns the full
+result (write files from ``jax.process_index() == 0`` only). Not tested on multiple hosts.
+
+**Failures.** A diverging draw never raises: the rollout freezes its state at the last
+good step and reports a status and the failing control step (``rise_jax.rollout``);
+lanes of a vmapped batch are computed independently, so one divergent draw leaves the
+other draws of its chunk bit-for-bit unchanged (tested).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from rise_jax.references import Scenario
+from rise_jax.rollout import OK, Metrics, SimSettings, make_rollout
+from rise_jax.uncertainty import Draw, UncertaintySpec, make_sampler
+
+AXIS = "draws"
+
+
+def draw_mesh(devices=None) -> Mesh:
+    """A 1-D mesh with axis ``"draws"`` over ``devices`` (default: every global device)."""
+    devices = jax.devices() if devices is None else list(devices)
+    return Mesh(np.asarray(devices), (AXIS,))
+
+
+def padded_chunk(chunk: int, n_devices: int) -> int:
+    """Draws per compiled chunk: ``chunk`` rounded up to a multiple of the device count."""
+    if isinstance(chunk, bool) or int(chunk) != chunk or chunk < 1:
+        raise ValueError(f"chunk must be a positive integer, got {chunk!r}")
+    return int(math.ceil(chunk / n_devices) * n_devices)
+
+
+class BatchRollout:
+    """The rollout vmapped over a batch of draws, sharded over a mesh, compiled once per shape.
+
+    ``BatchRollout(model, controller, settings, mesh)(draws, nominal, gains, reference)``
+    -> :class:`Metrics` with leaves of shape (B, ...), as global ``jax.Array``s sharded
+    along the batch. ``draws`` is a :class:`Draw` whose leaves carry a leading batch axis
+    B (a multiple of the mesh size); ``reference`` is the scenario's reference
+    (:class:`Sinusoids`, shared by every draw); numpy or jax inputs. ``settings.record``
+    is forced off (metrics only). The compiled executable is kept per input shape, so
+    reusing one object across calls (or :func:`run_montecarlo` runs) compiles once.
+    """
+
+    def __init__(self, model, controller: str, settings: SimSettings, mesh: Mesh | None = None):
+        if settings.record:
+            settings = dataclasses.replace(settings, record=False)
+        self.controller, self.settings = controller, settings
+        self.mesh = draw_mesh() if mesh is None else mesh
+        rollout = make_rollout(model, controller, settings)
+
+        def one(draw: Draw, nominal, gains, reference) -> Metrics:
+            scenario = Scenario(reference, draw.disturbance)
+            return rollout(draw.params, nominal, gains, scenario, key=draw.noise_key).metrics
+
+        self.split = NamedSharding(self.mesh, PartitionSpec(AXIS))
+        self.replicated = NamedSharding(self.mesh, PartitionSpec())
+        shardings = (self.split, self.replicated, self.replicated, self.replicated)
+        batched = jax.vmap(one, in_axes=(0, None, None, None))
+        self.jitted = jax.jit(batched, in_shardings=shardings, out_shardings=self.split)
+        self._compiled = {}
+
+    @property
+    def n_devices(self) -> int:
+        return int(self.mesh.devices.size)
+
+    def _inputs(self, draws, nominal, gains, reference):
+        dtype = jnp.asarray(nominal.base_mass).dtype
+        place = lambda tree, sharding: jax.tree.map(lambda x: _place(x, sharding, dtype), tree)  # noqa: E731
+        return place(draws, self.split), *place((nominal, gains, reference), self.replicated)
+
+    def compile(self, draws, nominal, gains, reference) -> float:
+        """Compile for these input shapes (if not yet); returns the seconds it took (0 if cached)."""
+        args = self._inputs(draws, nominal, gains, reference)
+        key = _signature(args)
+        if key in self._compiled:
+            return 0.0
+        start = time.perf_counter()
+        self._compiled[key] = self.jitted.lower(*args).compile()
+        return time.perf_counter() - start
+
+    def __call__(self, draws, nominal, gains, reference) -> Metrics:
+        args = self._inputs(draws, nominal, gains, reference)
+        key = _signature(args)
+        if key not in self._compiled:
+            self._compiled[key] = self.jitted.lower(*args).compile()
+        return self._compiled[key](*args)
+
+
+def make_batch_rollout(model, controller: str, settings: SimSettings, mesh: Mesh | None = None) -> BatchRollout:
+    """:class:`BatchRollout` (the vmapped, sharded rollout over draws)."""
+    return BatchRollout(model, controller, settings, mesh)
+
+
+def _signature(args):
+    leaves, treedef = jax.tree.flatten(args)
+    return treedef, tuple((x.shape, str(x.dtype)) for x in leaves)
+
+
+def _place(x, sharding, dtype):
+    """A global jax.Array with ``sharding`` (floats cast to ``dtype``); multi-host safe."""
+    if (
+        isinstance(x, jax.Array)
+        and x.sharding == sharding
+        and (x.dtype == dtype or not jnp.issubdtype(x.dtype, jnp.floating))
+    ):
+        return x
+    x = np.asarray(x)
+    if np.issubdtype(x.dtype, np.floating):
+        x = x.astype(dtype)
+    return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+
+class ChunkProgress(NamedTuple):
+    """Passed to ``on_chunk`` after every chunk."""
+
+    chunk: int  # 1-based index of the chunk just finished
+    n_chunks: int
+    done: int  # draws finished so far
+    total: int
+    ok: int  # draws with status ok so far
+    elapsed_s: float  # since the start of the run, compile included
+    compile_s: float
+
+
+class MonteCarloResult(NamedTuple):
+    """Per-draw results of one controller (numpy arrays, leading axis N = number of draws)."""
+
+    controller: str
+    indices: np.ndarray  # (N,) draw index i in the key's stream
+    draws: Draw  # the true plants, leaves (N, ...)
+    metrics: Metrics  # leaves (N, ...)
+    compile_time_s: float  # compiling the batch rollout (0 when a compiled BatchRollout was reused)
+    run_time_s: float  # sampling + rollouts + transfers, compile excluded
+    wall_time_s: float  # everything
+    n_devices: int
+    chunk: int  # draws per compiled chunk (after padding to the device count)
+
+    @property
+    def draws_per_second(self) -> float:
+        """Throughput of the compiled program: draws / run_time_s."""
+        return len(self.indices) / self.run_time_s if self.run_time_s > 0 else float("nan")
+
+
+def _key_parts(key):
+    """(raw key data, impl or None): typed keys travel as their uint32 data through jit."""
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        return np.asarray(jax.random.key_data(key)), jax.random.key_impl(key)
+    return np.asarray(key), None
+
+
+def _global(tree, sharding):
+    """Host arrays -> global jax.Arrays with ``sharding`` (multi-host safe)."""
+
+    def put(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree.map(put, tree)
+
+
+def _to_host(tree):
+    if jax.process_count() == 1:
+        return jax.tree.map(np.asarray, tree)
+    from jax.experimental import multihost_utils
+
+    return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
+
+
+def run_montecarlo(
+    model,
+    controller: str,
+    nominal,
+    gains: dict,
+    scenario: Scenario,
+    spec: UncertaintySpec,
+    key,
+    n_draws: int,
+    settings: SimSettings,
+    chunk: int = 64,
+    mesh: Mesh | None = None,
+    on_chunk: Callable[[ChunkProgress], None] | None = None,
+    batch_rollout: BatchRollout | None = None,
+) -> MonteCarloResult:
+    """Draws ``0 .. n_draws-1`` of ``key`` under ``controller``, ``chunk`` at a time.
+
+    Args:
+        model, nominal: the arm and its nominal parameters (the controller's model); the
+            nominal's dtype sets the simulation's (float32 or float64).
+        gains: the controller's gains. scenario: reference + nominal disturbance.
+        spec: the uncertainty (:class:`UncertaintySpec`). key: a ``jax.random`` key.
+        n_draws: number of draws (> 0). settings: rollout settings (``record`` ignored).
+        chunk: draws per compiled batch (padded to a multiple of the device count).
+        mesh: mesh with axis ``"draws"`` (default: all devices).
+        on_chunk: called with a :class:`ChunkProgress` after every chunk.
+        batch_rollout: a :class:`BatchRollout` to reuse (same model, controller and
+            settings; its mesh is used); built when None. Reusing one skips the compile.
+    Returns:
+        :class:`MonteCarloResult` with one row per draw; padding draws are dropped.
+    """
+    if isinstance(n_draws, bool) or int(n_draws) != n_draws or n_draws < 1:
+        raise ValueError(f"n_draws must be a positive integer, got {n_draws!r}")
+    start = time.perf_counter()
+    if batch_rollout is not None:
+        mesh = batch_rollout.mesh
+    mesh = draw_mesh() if mesh is None else mesh
+    n_dev = mesh.devices.size
+    size = padded_chunk(chunk, n_dev)
+    split, same = NamedSharding(mesh, PartitionSpec(AXIS)), NamedSharding(mesh, PartitionSpec())
+    dtype = jnp.asarray(nominal.base_mass).dtype
+    cast = lambda tree: jax.tree.map(lambda x: np.asarray(x, dtype), tree)  # noqa: E731
+    nominal, gains = cast(nominal), cast(gains)
+    scenario = Scenario(*(cast(s) for s in scenario))
+    key_data, impl = _key_parts(key)
+    sample = make_sampler(nominal, scenario.disturbance, spec)
+
+    def sample_chunk(data, indices):
+        k = data if impl is None else jax.random.wrap_key_data(data, impl=impl)
+        return jax.vmap(sample, in_axes=(None, 0))(k, indices)
+
+    sampler = jax.jit(sample_chunk, in_shardings=(same, split), out_shardings=split)
+    runner = BatchRollout(model, controller, settings, mesh) if batch_rollout is None else batch_rollout
+    if runner.controller != controller:
+        raise ValueError(f"batch_rollout runs {runner.controller!r}, not {controller!r}")
+    key_global = _global(key_data, same)
+
+    n_chunks = -(-n_draws // size)
+    compile_s, ok = 0.0, 0
+    draws_out, metrics_out = [], []
+    for c in range(n_chunks):
+        indices = np.arange(c * size, (c + 1) * size, dtype=np.uint32)
+        draws = sampler(key_global, _global(indices, split))
+        if c == 0:
+            compile_s = runner.compile(draws, nominal, gains, scenario.reference)
+        metrics = runner(draws, nominal, gains, scenario.reference)
+        draws_host, metrics_host = _to_host((draws, metrics))
+        keep = min(size, n_draws - c * size)
+        draws_out.append(jax.tree.map(lambda x, k=keep: x[:k], draws_host))
+        metrics_out.append(jax.tree.map(lambda x, k=keep: x[:k], metrics_host))
+        ok += int(np.sum(metrics_out[-1].status == OK))
+        if on_chunk is not None:
+            done = c * size + keep
+            on_chunk(ChunkProgress(c + 1, n_chunks, done, n_draws, ok, time.perf_counter() - start, compile_s))
+    concat = lambda *xs: np.concatenate(xs, axis=0)  # noqa: E731
+    wall = time.perf_counter() - start
+    return MonteCarloResult(
+        controller=controller,
+        indices=np.arange(n_draws, dtype=np.int64),
+        draws=jax.tree.map(concat, *draws_out),
+        metrics=jax.tree.map(concat, *metrics_out),
+        compile_time_s=compile_s,
+        run_time_s=wall - compile_s,
+        wall_time_s=wall,
+        n_devices=n_dev,
+        chunk=size,
+    )
+
+
+# --- per-draw tables and summaries ------------------------------------------------------
+
+SCALAR_METRICS = (
+    "final_rms_position_error_m",
+    "rms_position_error_m",
+    "max_abs_position_error_m",
+    "final_rms_base_position_error_m",
+    "rms_base_position_error_m",
+    "final_rms_attitude_error_rad",
+    "rms_attitude_error_rad",
+    "final_rms_joint_error_rad",
+    "rms_joint_error_rad",
+    "min_thrust_N",
+    "max_thrust_N",
+    "max_saturation_time_s",
+    "tracking_cost",
+)
+
+
+def scalar_metrics(metrics: Metrics) -> dict[str, np.ndarray]:
+    """One number per draw and metric, (N,) each (names in :data:`SCALAR_METRICS`).
+
+    RMS errors are the RMS of the error vector's norm (the root of the sum of the
+    per-channel mean squares: CoM x-y-z, roll-pitch-yaw, all joints); the max position
+    error is the largest |error| over axes and time; ``max_saturation_time_s`` is the
+    longest time any one input channel's command spent outside the model's [limits]
+    (whether or not the rollout clips it, ``SimSettings.saturate``).
+    """
+    norm = lambda x: np.sqrt(np.sum(np.asarray(x, np.float64) ** 2, axis=-1))  # noqa: E731
+    m = metrics
+    return {
+        "final_rms_position_error_m": norm(m.final_rms_position_error),
+        "rms_position_error_m": norm(m.rms_position_error),
+        "max_abs_position_error_m": np.max(np.asarray(m.max_abs_position_error, np.float64), axis=-1),
+        "final_rms_base_position_error_m": norm(m.final_rms_base_position_error),
+        "rms_base_position_error_m": norm(m.rms_base_position_error),
+        "final_rms_attitude_error_rad": norm(m.final_rms_attitude_error),
+        "rms_attitude_error_rad": norm(m.rms_attitude_error),
+        "final_rms_joint_error_rad": norm(m.final_rms_joint_error),
+        "rms_joint_error_rad": norm(m.rms_joint_error),
+        "min_thrust_N": np.asarray(m.min_thrust, np.float64),
+        "max_thrust_N": np.asarray(m.max_thrust, np.float64),
+        "max_saturation_time_s": np.max(np.asarray(m.saturation_time, np.float64), axis=-1),
+        "tracking_cost": np.asarray(m.tracking_cost, np.float64),
+    }
+
+
+def summarize_result(result: MonteCarloResult, settings: SimSettings, tolerances=None, confidence=0.95) -> dict:
+    """summary.json block of one controller (schema in the README, "rise-jax montecarlo").
+
+    Statistics of the error metrics are over successful draws; ``tolerances`` maps
+    names of :data:`SCALAR_METRICS` to thresholds (see ``statistics.summarize``).
+    """
+    from rise_jax.rollout import STATUS_NAMES
+    from rise_jax.statistics import describe, summarize
+
+    status = np.asarray(result.metrics.status)
+    out = {"controller": result.controller}
+    out.update(summarize(status == OK, scalar_metrics(result.metrics), tolerances, confidence))
+    out["status_counts"] = {name: int(np.sum(status == code)) for code, name in enumerate(STATUS_NAMES)}
+    failed = status != OK
+    out["failure_time_s"] = describe(np.asarray(result.metrics.failure_step)[failed] * settings.control_period)
+    out.update(
+        wall_time_s=result.wall_time_s,
+        compile_time_s=result.compile_time_s,
+        run_time_s=result.run_time_s,
+        draws_per_second=result.draws_per_second,
+        devices=result.n_devices,
+        chunk=result.chunk,
+    )
+    return out
+
+
+def _axis_names(model) -> dict[str, list[str]]:
+    return {
+        "position": ["x", "y", "z"],
+        "attitude": ["roll", "pitch", "yaw"],
+        "joint": [f"joint{i + 1}" for i in range(model.n_joints)],
+        "input": ["thrust", "tau_roll", "tau_pitch", "tau_yaw"] + [f"tau_joint{i + 1}" for i in range(model.n_joints)],
+        "input_units": ["N", "Nm", "Nm", "Nm"] + ["Nm"] * model.n_joints,
+    }
+
+
+_INERTIA_ENTRIES = (("xx", 0, 0), ("yy", 1, 1), ("zz", 2, 2), ("xy", 0, 1), ("xz", 0, 2), ("yz", 1, 2))
+
+
+def draws_table(result: MonteCarloResult, model, settings: SimSettings, disturbance: bool = False):
+    """(header, rows) of draws.csv: one row per draw -- its sampled plant, then its results.
+
+    Parameters are the TRUE values of the draw (kg, kg m^2, m). ``disturbance=True``
+    adds the true disturbance's non-zero offsets, amplitudes and phases. Final-window
+    metrics of a draw that failed before the window starts are left empty.
+    """
+    from rise_jax.references import disturbance_channel_names
+    from rise_jax.rollout import STATUS_NAMES
+
+    m, p = result.metrics, result.draws.params
+    names = _axis_names(model)
+    cols: list[tuple[str, np.ndarray]] = []
+    status = np.asarray(m.status)
+    step = np.asarray(m.failure_step)
+    fail_t = np.where(status == OK, np.nan, step * settings.control_period)
+    final_start = settings.duration - settings.final_window
+    final_ok = (status == OK) | (fail_t > final_start)
+    cols += [("status", np.array([STATUS_NAMES[s] for s in status])), ("failure_step", step)]
+    cols.append(("failure_time_s", fail_t))
+    for name, v in scalar_metrics(m).items():
+        cols.append((name, np.where(final_ok, v, np.nan) if name.startswith("final_") else v))
+    per_axis = [
+        ("final_rms_position_error", "position", "m"), ("rms_position_error", "position", "m"),
+        ("max_abs_position_error", "position", "m"), ("final_rms_attitude_error", "attitude", "rad"),
+        ("rms_attitude_error", "attitude", "rad"), ("final_rms_joint_error", "joint", "rad"),
+        ("rms_joint_error", "joint", "rad"), ("peak_abs_input", "input", None), ("saturation_time", "input", "s"),
+    ]  # fmt: skip
+    for field, group, unit_name in per_axis:
+        v = np.asarray(getattr(m, field))
+        for j, axis in enumerate(names[group]):
+            unit = names["input_units"][j] if unit_name is None else unit_name
+            col = v[:, j]
+            cols.append(
+                (f"{field}_{axis}_{unit}", np.where(final_ok, col, np.nan) if field.startswith("final") else col)
+            )
+    bodies = [("base", p.base_mass, p.base_inertia)] + [
+        (f"link{i + 1}", p.link_mass[:, i], p.link_inertia[:, i]) for i in range(model.n_joints)
+    ]
+    for body, mass, inertia in bodies:
+        cols.append((f"{body}_mass_kg", mass))
+        cols += [(f"{body}_inertia_{e}_kgm2", np.asarray(inertia)[:, a, b]) for e, a, b in _INERTIA_ENTRIES]
+    for i in range(model.n_joints):
+        cols += [(f"link{i + 1}_com_{a}_m", np.asarray(p.link_com)[:, i, j]) for j, a in enumerate("xyz")]
+    if disturbance:
+        d = result.draws.disturbance
+        offset, amp, phase = np.asarray(d.offset), np.asarray(d.amplitude), np.asarray(d.phase)
+        for c, channel in enumerate(disturbance_channel_names(model.n_joints)):
+            if np.any(offset[:, c] != 0):
+                cols.append((f"disturbance_{channel}_offset", offset[:, c]))
+            for k in range(amp.shape[2]):
+                if np.any(amp[:, c, k] != 0):
+                    cols.append((f"disturbance_{channel}_term{k + 1}_amplitude", amp[:, c, k]))
+                    cols.append((f"disturbance_{channel}_term{k + 1}_phase_rad", phase[:, c, k]))
+    header = ["controller", "draw"] + [name for name, _ in cols]
+    rows = []
+    for r in range(len(result.indices)):
+        row = [result.controller, int(result.indices[r])]
+        for _, v in cols:
+            x = v[r]
+            if isinstance(x, (str, np.str_)):
+                row.append(str(x))
+            elif np.issubdtype(np.asarray(x).dtype, np.integer):
+                row.append(int(x))
+            else:
+                row.append("" if not np.isfinite(x) else repr(float(x)))
+        rows.append(row)
+    return header, rows

@@ -11,7 +11,6 @@ Loading it gives two objects:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -20,6 +19,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from rise_jax.textfiles import finite_number as _number
 from rise_jax.textfiles import read_toml
 
 PAPER_MODEL_FILE = "paper_arm.toml"
@@ -209,14 +209,6 @@ def _reject_unknown(table, allowed, on_unknown):
     for key in table:
         if key not in allowed:
             on_unknown(key)
-
-
-def _number(value, on_error) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        on_error(f"must be a number, got {value!r}")
-    if not math.isfinite(value):
-        on_error(f"must be finite, got {value!r}")
-    return float(value)
 
 
 def _vector(table, field, fail, default=None) -> np.ndarray:

@@ -48,6 +48,7 @@ from importlib import resources
 from pathlib import Path
 
 from rise_jax.references import Scenario, Sinusoids, disturbance_channel_names, reference_channel_names, sinusoids
+from rise_jax.textfiles import finite_number as _number
 from rise_jax.textfiles import read_toml
 
 __all__ = ["load_scenario", "parse_scenario", "shipped_scenario", "SHIPPED_SCENARIOS"]
@@ -180,10 +181,3 @@ def _unknown_channel_message(group, channel, names, groups, n_joints) -> str:
         msg += f" (the arm has {n_joints} joint{'s' if n_joints != 1 else ''})"
     return msg
 
-
-def _number(value, on_error) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        on_error(f"must be a number, got {value!r}")
-    if not math.isfinite(value):
-        on_error(f"must be finite, got {value!r}")
-    return float(value)

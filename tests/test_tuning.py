@@ -4,7 +4,6 @@ import csv
 import json
 from dataclasses import replace
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -93,10 +92,8 @@ def test_divergent_draw_does_not_poison_the_gradient(problem, tuner):
 def test_short_adam_run_lowers_heldout_cost_and_resume_continues(tmp_path, tuner):
     tuner.rollouts = 0
     full = run_tuning(tuner, RunFiles(tmp_path / "full", "rise"), log=lambda *_: None)
-    initial = full["history"][0]["best_heldout_cost"]
     assert full["best"]["cost"] < tuner.evaluate_heldout(tuner.param.to_gains(tuner.param.initial_z))["mean_cost"]
     assert full["rollouts"] == 4 * 3
-    del initial
 
     # Interrupted after 2 iterations, then resumed: the same history and the same gains.
     tuner.rollouts = 0

@@ -162,3 +162,16 @@ def test_gradient_of_cost_matches_finite_differences(paper):
         analytic = float(grad[name] if index is None else grad[name][index])
         assert abs(analytic - fd) <= 1e-4 * max(abs(fd), 1e-12), (name, index, analytic, fd)
         assert analytic != 0.0
+
+
+@pytest.mark.parametrize("controller", ["rise", "asmc"])
+def test_float32_rollout_keeps_its_dtype(paper, controller):
+    """A float32 rollout stays float32 even with x64 enabled (the filter constants are f64)."""
+    model, nominal = paper
+    f32 = nominal.astype(jnp.float32)
+    gains = {k: v.astype(jnp.float32) for k, v in default_gains(controller).items()}
+    scenario = jax.tree.map(lambda x: x.astype(jnp.float32), paper_scenario(2))
+    result = jax.jit(make_rollout(model, controller, SimSettings(duration=0.05)))(f32, f32, gains, scenario)
+    assert int(result.metrics.status) == OK
+    assert result.trajectory.q.dtype == jnp.float32
+    assert result.metrics.rms_position_error.dtype == jnp.float32

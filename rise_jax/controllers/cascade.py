@@ -244,7 +244,8 @@ def make_cascade(
         applied_u = form.B_u * u[0]  # the x-y force the thrust actually produces
         applied_f = f_ch.input_matrix @ u_bar
         filt = jnp.stack([state.attitude, state.attitude_rate])  # (2, 2): [x1; x2]
-        filt = filt_a @ filt + filt_b[:, None] * attitude_raw[None, :]
+        # The filter matrices are float64 constants; keep the state in the rollout's dtype.
+        filt = filt_a.astype(filt.dtype) @ filt + filt_b.astype(filt.dtype)[:, None] * attitude_raw[None, :]
         new_state = CascadeState(
             law_u=law_u.update(gains, state.law_u, u_ch, applied_u, sign, settings.dt),
             law_f=law_f.update(gains, state.law_f, f_ch, applied_f, sign, settings.dt),

@@ -1,0 +1,142 @@
+"""Closed-loop throughput against MuJoCo, measured side by side in one process (issue #6).
+
+    python -m experiments.bench --out results/bench.json [--batches 1,64,256] [--steps 2000]
+
+(a) MuJoCo: open-loop RK4 steps/s of the same model (MJCF built from our model file),
+    one thread, a Python loop of mj_step with a fixed input;
+(b) ours: open-loop RK4 plant steps/s (vmap over the batch, lax.scan over steps);
+(c) ours: closed-loop RISE Monte Carlo steps/s = steps x draws / wall time (compile
+    excluded, reported separately), per batch size and dtype.
+Prints a table with the ratios to (a) and writes JSON whose top-level
+``closed_loop_ratio_to_mujoco`` is the best closed-loop f32 rate at batch >= 256 over (a).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def mujoco_rk4_rate(model, params, steps: int) -> float:
+    import mujoco
+
+    from rise_jax.mjcf import lift_zero_moments, to_mjcf
+
+    lifted = params._replace(link_inertia=np.stack([lift_zero_moments(i) for i in np.asarray(params.link_inertia)]))
+    m = mujoco.MjModel.from_xml_string(to_mjcf(model, lifted))
+    d = mujoco.MjData(m)
+    hover = float(np.asarray(params.total_mass)) * model.gravity
+    best = 0.0
+    for _ in range(3):
+        mujoco.mj_resetData(m, d)
+        d.qfrc_applied[2] = hover
+        start = time.perf_counter()
+        for _ in range(steps):
+            mujoco.mj_step(m, d)
+        best = max(best, steps / (time.perf_counter() - start))
+    return best
+
+
+def _timed(fn, *args, repeats: int = 3):
+    import jax
+
+    start = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - start
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - start)
+    return compile_s, best
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="results/bench.json")
+    parser.add_argument("--batches", default="1,64,256")
+    parser.add_argument("--steps", type=int, default=2000, help="control steps per measured rollout")
+    parser.add_argument("--dtypes", default="float32,float64")
+    args = parser.parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    import rise_jax
+    from rise_jax.dynamics import forward_dynamics
+    from rise_jax.gains import default_gains
+    from rise_jax.references import paper_scenario
+    from rise_jax.rollout import SimSettings, make_rollout
+    from rise_jax.uncertainty import scale_params
+
+    model, nominal = rise_jax.paper_model()
+    dt = 1e-3
+    mujoco_rate = mujoco_rk4_rate(model, nominal, 5 * args.steps)
+    rows = []
+    for dtype_name in args.dtypes.split(","):
+        dtype = jnp.dtype(dtype_name)
+        nom = nominal.astype(dtype)
+        gains = {k: v.astype(dtype) for k, v in default_gains("rise").items()}
+        scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2))
+        hover = jnp.zeros(model.n_inputs, dtype).at[0].set(nom.total_mass * model.gravity)
+
+        def open_loop(q0):
+            def step(x, _):
+                def f(y):
+                    return jnp.concatenate([y[8:], forward_dynamics(model, nom, y[:8], y[8:], hover)])
+
+                k1 = f(x)
+                k2 = f(x + 0.5 * dt * k1)
+                k3 = f(x + 0.5 * dt * k2)
+                k4 = f(x + dt * k3)
+                return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), None
+
+            return jax.lax.scan(step, jnp.concatenate([q0, jnp.zeros_like(q0)]), None, length=args.steps)[0]
+
+        rollout = make_rollout(model, "rise", SimSettings(duration=args.steps * dt, record=False))
+        for batch in [int(b) for b in args.batches.split(",")]:
+            factors = jnp.linspace(1.0, 1.3, batch, dtype=dtype)
+            params = jax.vmap(lambda f: scale_params(nom, f))(factors)
+            q0 = jnp.zeros((batch, model.n_dof), dtype)
+            plant = jax.jit(jax.vmap(open_loop))
+            c_open, t_open = _timed(plant, q0)
+            closed = jax.jit(jax.vmap(lambda p: rollout(p, nom, gains, scenario).metrics.tracking_cost))
+            c_closed, t_closed = _timed(closed, params)
+            row = {
+                "dtype": dtype_name,
+                "batch": batch,
+                "open_loop_steps_per_s": batch * args.steps / t_open,
+                "closed_loop_steps_per_s": batch * args.steps / t_closed,
+                "open_loop_compile_s": c_open - t_open,
+                "closed_loop_compile_s": c_closed - t_closed,
+            }
+            row["open_loop_ratio_to_mujoco"] = row["open_loop_steps_per_s"] / mujoco_rate
+            row["closed_loop_ratio_to_mujoco"] = row["closed_loop_steps_per_s"] / mujoco_rate
+            rows.append(row)
+            print(
+                f"{dtype_name:8s} batch {batch:5d}: open loop {row['open_loop_steps_per_s']:9.3g} steps/s "
+                f"({row['open_loop_ratio_to_mujoco']:.2f}x MuJoCo), closed loop {row['closed_loop_steps_per_s']:9.3g} "
+                f"({row['closed_loop_ratio_to_mujoco']:.2f}x), compile {row['closed_loop_compile_s']:.1f} s",
+                flush=True,
+            )
+    big = [r["closed_loop_steps_per_s"] for r in rows if r["dtype"] == "float32" and r["batch"] >= 256]
+    result = {
+        "closed_loop_ratio_to_mujoco": (max(big) / mujoco_rate) if big else None,
+        "mujoco_rk4_steps_per_s": mujoco_rate,
+        "rows": rows,
+        "steps": args.steps,
+        "devices": [str(d) for d in jax.devices()],
+    }
+    print(f"MuJoCo open-loop RK4 (1 thread): {mujoco_rate:.3g} steps/s")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -179,7 +179,8 @@ def _run(args) -> int:
         )  # fmt: skip
         results.append(result)
     model, _, _, _, settings = problems[0]
-    summary = build_summary(args, spec, tolerances, results, settings)
+    gains = {c: problem[3] for c, problem in zip(controllers, problems)}
+    summary = build_summary(args, spec, tolerances, results, settings, gains)
     if jax.process_index() == 0:
         write_outputs(Path(args.out), summary, results, model, settings, spec, tolerances)
     for name, block in summary["controllers"].items():
@@ -196,15 +197,23 @@ def _run(args) -> int:
     return 0
 
 
-def build_summary(args, spec, tolerances, results, settings) -> dict:
-    """summary.json: shared settings, one block per controller (a single one also at top level)."""
+def build_summary(args, spec, tolerances, results, settings, gains=None) -> dict:
+    """summary.json: shared settings, one block per controller (a single one also at top level).
+
+    Every block records the gains it ran with, and the settings the control settings
+    (attitude reference, sign, command filter), so a summary can be reproduced after the
+    shipped gains files or defaults change.
+    """
     import dataclasses
 
     import jax
+    import numpy as np
 
     from rise_jax.montecarlo import summarize_result
 
     blocks = {r.controller: summarize_result(r, settings, tolerances, args.confidence) for r in results}
+    for name, values in (gains or {}).items():
+        blocks[name]["gains"] = {k: np.asarray(v, np.float64).tolist() for k, v in values.items()}
     summary = {
         "draws": args.draws,
         "confidence": args.confidence,
@@ -221,6 +230,7 @@ def build_summary(args, spec, tolerances, results, settings) -> dict:
             "dt_s": settings.dt,
             "control_every": settings.control_every,
             "final_window_s": settings.final_window,
+            "control": dataclasses.asdict(settings.control),
             "disturbance": not args.no_disturbance,
             "dtype": "float32" if args.float32 else "float64",
             "devices": [str(d) for d in jax.devices()],

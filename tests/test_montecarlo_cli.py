@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import rise_jax
+from rise_jax.gains import default_gains
 from rise_jax.montecarlo_cli import HISTOGRAM, main
 from rise_jax.references import paper_scenario
 from rise_jax.statistics import clopper_pearson
@@ -50,6 +51,8 @@ def test_writes_summary_csv_and_side_by_side_histograms(two_controllers):
     assert summary["draws"] == N_DRAWS and set(summary["controllers"]) == {"rise", "dob"}
     assert summary["settings"]["uncertainty"]["distribution"] == "uniform"
     assert summary["settings"]["dtype"] == "float64" and summary["settings"]["seed"] == SEED
+    assert summary["settings"]["control"]["sign"] == "exact" and "attitude_reference" in summary["settings"]["control"]
+    assert summary["controllers"]["dob"]["gains"]["K_fp"] == [float(v) for v in default_gains("dob")["K_fp"]]
     rows = _rows(out / "draws.csv")
     assert len(rows) == 2 * N_DRAWS
     by = {c: [r for r in rows if r["controller"] == c] for c in ("rise", "dob")}

@@ -3,17 +3,13 @@
 import json
 
 import pytest
+from cli_helpers import run_cli, write_file
 
 from rise_jax.cli import main
 
 
 def _run(argv, capsys):
-    try:
-        code = main(argv)
-    except SystemExit as exc:  # argparse errors
-        code = exc.code
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
+    return run_cli(main, argv, capsys)
 
 
 def test_simulate_writes_metrics_trajectory_and_plot(tmp_path, capsys):
@@ -34,10 +30,7 @@ def test_simulate_writes_metrics_trajectory_and_plot(tmp_path, capsys):
     assert "final-5-s RMS" in stdout
 
 
-def _bad_file(tmp_path, name, text):
-    path = tmp_path / name
-    path.write_text(text)
-    return str(path)
+_bad_file = write_file
 
 
 @pytest.mark.parametrize(

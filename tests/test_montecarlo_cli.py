@@ -7,6 +7,7 @@ import jax
 import matplotlib.image
 import numpy as np
 import pytest
+from cli_helpers import run_cli, write_file
 
 import rise_jax
 from rise_jax.gains import default_gains
@@ -23,12 +24,7 @@ COMMON = ["--scenario", "2", "--duration", str(DURATION), "--draws", str(N_DRAWS
 
 
 def _run(argv, capsys):
-    try:
-        code = main(argv)
-    except SystemExit as exc:  # argparse errors
-        code = exc.code
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
+    return run_cli(main, argv, capsys)
 
 
 def _rows(path):
@@ -104,10 +100,7 @@ def test_single_controller_summary_has_the_keys_at_top_level(tmp_path, capsys):
     assert "rise: " in stdout and "ok" in stdout
 
 
-def _bad_file(tmp_path, name, text):
-    path = tmp_path / name
-    path.write_text(text)
-    return str(path)
+_bad_file = write_file
 
 
 @pytest.mark.parametrize(

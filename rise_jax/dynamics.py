@@ -16,6 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from rise_jax import unrolled as ur
 from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix, link_frames, skew
 
 
@@ -151,7 +152,9 @@ def forward_dynamics(model, params, q, qd, u, delta=None):
     """qdd from eq. (1): solve M qdd = B u + Delta - C qd - G."""
     terms = dynamics_terms(model, params, q, qd)
     rhs = generalized_force(model, q, u, delta) - terms.coriolis - terms.gravity
-    return jnp.linalg.solve(terms.mass_matrix, rhs)
+    # Unrolled Cholesky (M is SPD): under vmap on CPU a LAPACK solve per instance costs
+    # ~3x more than the scalar elimination (experiments/profile_step.py).
+    return ur.to_array(ur.cholesky_solve(ur.entries(terms.mass_matrix), ur.entries(rhs)), q.dtype)
 
 
 def energy(model, params, q, qd):

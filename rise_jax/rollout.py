@@ -168,19 +168,32 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
     chunk = settings.checkpoint_every or n_steps
     n_chunks = -(-n_steps // chunk)  # padded steps beyond n_steps are no-ops
 
+    # RK4 as a loop over its stages (and the substeps of one control period): one compiled
+    # copy of the dynamics instead of four, and every stage's state crosses a loop
+    # boundary (compile time of a closed-loop rollout: ~21 s instead of ~34 s; the run time
+    # is unchanged, experiments/profile_step.py).
+    stage_offset = jnp.asarray([0.0, 0.5, 0.5, 1.0])  # c_i of RK4
+    stage_weight = jnp.asarray([1.0, 2.0, 2.0, 1.0]) / 6.0  # b_i
+
     def plant_step(true_params, q, qd, u, t, disturbance):
+        dtype = q.dtype
+
         def deriv(x, tau):
             qq, vv = x[: model.n_dof], x[model.n_dof :]
             return jnp.concatenate([vv, forward_dynamics(model, true_params, qq, vv, u, disturbance(tau))])
 
-        x = jnp.concatenate([q, qd])
-        for i in range(substeps):
-            tau = t + i * dt
-            k1 = deriv(x, tau)
-            k2 = deriv(x + 0.5 * dt * k1, tau + 0.5 * dt)
-            k3 = deriv(x + 0.5 * dt * k2, tau + 0.5 * dt)
-            k4 = deriv(x + dt * k3, tau + dt)
-            x = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        def stage(j, carry):
+            x, x_next, k_prev = carry
+            i = j % 4
+            start = jnp.where(i == 0, x_next, x)  # a new substep starts from the last result
+            h = stage_offset.astype(dtype)[i] * dt
+            tau = t + (j // 4).astype(dtype) * dt + h
+            k = deriv(start + h * k_prev, tau)  # h = 0 at i = 0
+            x_next = jnp.where(i == 0, start, x_next) + stage_weight.astype(dtype)[i] * dt * k
+            return start, x_next, k
+
+        x0 = jnp.concatenate([q, qd])
+        _, x, _ = jax.lax.fori_loop(0, 4 * substeps, stage, (x0, x0, jnp.zeros_like(x0)))
         return x[: model.n_dof], x[model.n_dof :]
 
     def run(true_params, nominal_params, gains, scenario, key=None):

@@ -31,6 +31,7 @@ from typing import Callable, NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from rise_jax import unrolled as ur
 from rise_jax.decoupled import decoupled_form
 
 
@@ -179,7 +180,7 @@ def make_cascade(
     ``attitude_reference`` is the law's choice used when ``settings.attitude_reference`` is "auto".
     """
     sign = make_sign(settings)
-    filt_a, filt_b = (jnp.asarray(x) for x in command_filter_matrices(settings))
+    filt_a, filt_b = (np.asarray(x).tolist() for x in command_filter_matrices(settings))
     wn, zeta = settings.filter_wn, settings.filter_zeta
     reference = attitude_reference if settings.attitude_reference == "auto" else settings.attitude_reference
     use_raw = reference == "raw"
@@ -243,14 +244,15 @@ def make_cascade(
 
         applied_u = form.B_u * u[0]  # the x-y force the thrust actually produces
         applied_f = f_ch.input_matrix @ u_bar
-        filt = jnp.stack([state.attitude, state.attitude_rate])  # (2, 2): [x1; x2]
-        # The filter matrices are float64 constants; keep the state in the rollout's dtype.
-        filt = filt_a.astype(filt.dtype) @ filt + filt_b.astype(filt.dtype)[:, None] * attitude_raw[None, :]
+        # The filter matrices are Python floats (weakly typed), so the state keeps the
+        # rollout's dtype.
+        x1 = filt_a[0][0] * state.attitude + filt_a[0][1] * state.attitude_rate + filt_b[0] * attitude_raw
+        x2 = filt_a[1][0] * state.attitude + filt_a[1][1] * state.attitude_rate + filt_b[1] * attitude_raw
         new_state = CascadeState(
             law_u=law_u.update(gains, state.law_u, u_ch, applied_u, sign, settings.dt),
             law_f=law_f.update(gains, state.law_f, f_ch, applied_f, sign, settings.dt),
-            attitude=filt[0],
-            attitude_rate=filt[1],
+            attitude=x1,
+            attitude_rate=x2,
         )
         log = ControlLog(f_ch.q_d, attitude_raw, form.com, u_u, thrust_bar)
         return u, new_state, log
@@ -259,12 +261,16 @@ def make_cascade(
 
 
 def _solve_lower_block(matrix, force):
-    """Solve B u = force for B of the form [[1, 0], [b, Bt]] (B_f) or the identity (u channel)."""
+    """Solve B u = force for B of the form [[1, 0], [b, Bt]] (B_f) or the identity (u channel).
+
+    Bt = blkdiag(Q^T, I_n) is solved by elimination without pivoting, valid under
+    Assumption 1 (see ``unrolled.lu_solve_no_pivot``).
+    """
     if matrix.shape[0] == 2:
         return force  # the u channel's B is the identity
     first = force[:1]
-    rest = jnp.linalg.solve(matrix[1:, 1:], force[1:] - matrix[1:, 0] * first[0])
-    return jnp.concatenate([first, rest])
+    rest = ur.lu_solve_no_pivot(ur.entries(matrix[1:, 1:]), ur.entries(force[1:] - matrix[1:, 0] * first[0]))
+    return jnp.concatenate([first, ur.to_array(rest, force.dtype)])
 
 
 __all__ = [

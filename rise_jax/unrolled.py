@@ -1,0 +1,145 @@
+"""Unrolled scalar elimination for the small linear solves of the hot path (issue #6).
+
+A value is a Python float (a constant known while tracing, such as the 0s and 1s of
+blkdiag(Q^T, I_n)) or a JAX scalar; vectors are lists, matrices lists of rows; products
+with constant 0 / 1 are resolved in Python.
+
+Why: under ``vmap`` on CPU, ``jnp.linalg.solve`` of a tiny matrix is a batched LAPACK
+call; written as scalar elimination, each JAX scalar becomes a contiguous (B,) vector
+and the solve fuses into elementwise loops. Measured in one process at batch 256
+float32 (experiments/profile_step.py and the closing note of #6): an 8x8 solve 0.70 ->
+0.21 us per instance, the plant's RK4 step about 25 % faster. Writing the *whole*
+dynamics this way was tried and dropped: XLA's CPU fusion then recomputes shared
+scalars inside every consumer (16k fused instructions for a 4k-op forward dynamics),
+and compile time tripled.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import jax.numpy as jnp
+
+
+def is_const(x) -> bool:
+    return isinstance(x, numbers.Number)
+
+
+def add(a, b):
+    if is_const(a) and a == 0:
+        return b
+    if is_const(b) and b == 0:
+        return a
+    return a + b
+
+
+def sub(a, b):
+    if is_const(b) and b == 0:
+        return a
+    if is_const(a) and a == 0:
+        return -b
+    return a - b
+
+
+def mul(a, b):
+    for x, y in ((a, b), (b, a)):
+        if is_const(x):
+            if x == 0:
+                return 0.0
+            if x == 1:
+                return y
+            if x == -1:
+                return -y
+    return a * b
+
+
+def total(values):
+    out = 0.0
+    for v in values:
+        out = add(out, v)
+    return out
+
+
+def dot(a, b):
+    return total(mul(x, y) for x, y in zip(a, b))
+
+
+def matvec(m, v):
+    return [dot(row, v) for row in m]
+
+
+def entries(x):
+    """A JAX array as nested lists of JAX scalars (x[i], x[i, j], ...)."""
+    if x.ndim == 0:
+        return x
+    return [entries(x[i]) for i in range(x.shape[0])]
+
+
+def to_array(values, dtype):
+    """Nested lists of values back to one JAX array (constants filled in)."""
+    if isinstance(values, (list, tuple)):
+        if len(values) == 0:
+            return jnp.zeros((0,), dtype)
+        return jnp.stack([to_array(v, dtype) for v in values])
+    return jnp.asarray(values, dtype)
+
+
+def cholesky_solve(a, b):
+    """Solve a x = b, a symmetric positive definite (list of rows), by unrolled Cholesky.
+
+    Not positive definite gives NaN (no exception inside jit); the rollout reports it.
+    """
+    m = len(b)
+    L = [[0.0] * m for _ in range(m)]
+    for j in range(m):
+        diag = a[j][j]
+        for k in range(j):
+            diag = sub(diag, mul(L[j][k], L[j][k]))
+        L[j][j] = jnp.sqrt(diag)
+        inv = 1.0 / L[j][j]
+        for i in range(j + 1, m):
+            off = a[i][j]
+            for k in range(j):
+                off = sub(off, mul(L[i][k], L[j][k]))
+            L[i][j] = mul(off, inv)
+    y = [0.0] * m
+    for i in range(m):
+        acc = b[i]
+        for k in range(i):
+            acc = sub(acc, mul(L[i][k], y[k]))
+        y[i] = acc / L[i][i]
+    x = [0.0] * m
+    for i in reversed(range(m)):
+        acc = y[i]
+        for k in range(i + 1, m):
+            acc = sub(acc, mul(L[k][i], x[k]))
+        x[i] = acc / L[i][i]
+    return x
+
+
+def lu_solve_no_pivot(a, b):
+    """Solve a x = b (list of rows) by unrolled Gaussian elimination without pivoting.
+
+    Only for matrices whose leading principal minors stay away from zero. Used for the
+    cascade's blkdiag(Q(phi)^T, I_n), whose pivots are 1, cos(roll), cos(pitch) / cos(roll),
+    1, ...: nonzero under Assumption 1 (|roll|, |pitch| < pi/2).
+    """
+    m = len(b)
+    rows = [list(row) for row in a]
+    rhs = list(b)
+    for j in range(m):
+        inv = 1.0 / rows[j][j] if not is_const(rows[j][j]) else 1.0 / float(rows[j][j])
+        for i in range(j + 1, m):
+            factor = mul(rows[i][j], inv)
+            if is_const(factor) and factor == 0:
+                continue
+            for k in range(j + 1, m):
+                rows[i][k] = sub(rows[i][k], mul(factor, rows[j][k]))
+            rhs[i] = sub(rhs[i], mul(factor, rhs[j]))
+    x = [0.0] * m
+    for i in reversed(range(m)):
+        acc = rhs[i]
+        for k in range(i + 1, m):
+            acc = sub(acc, mul(rows[i][k], x[k]))
+        x[i] = mul(acc, 1.0 / rows[i][i] if not is_const(rows[i][i]) else 1.0 / float(rows[i][i]))
+    return x

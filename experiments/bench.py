@@ -1,12 +1,16 @@
 """Closed-loop throughput against MuJoCo, measured side by side in one process (issue #6).
 
-    python -m experiments.bench --out results/bench.json [--batches 1,64,256] [--steps 2000]
+    python -m experiments.bench --out results/bench.json [--batches 1,64,256,1024] [--steps 1000]
+    rise-jax bench --out results/bench.json        (the same)
 
 (a) MuJoCo: open-loop RK4 steps/s of the same model (MJCF built from our model file),
     one thread, a Python loop of mj_step with a fixed input;
 (b) ours: open-loop RK4 plant steps/s (vmap over the batch, lax.scan over steps);
 (c) ours: closed-loop RISE Monte Carlo steps/s = steps x draws / wall time (compile
-    excluded, reported separately), per batch size and dtype.
+    excluded, reported separately), per batch size and dtype;
+(d) ours: value_and_grad of the tuning batch loss (tuning.loss, smooth sign) against the
+    same batch's forward evaluation, with XLA's temporary-buffer size of each program;
+(e) ours: one 15 s closed-loop rollout at batch 1 (wall time after compile, and compile).
 Prints a table with the ratios to (a) and writes JSON whose top-level
 ``closed_loop_ratio_to_mujoco`` is the best closed-loop f32 rate at batch >= 256 over (a).
 """
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -55,13 +60,107 @@ def _timed(fn, *args, repeats: int = 3):
     return compile_s, best
 
 
+def gradient_cost(model, nominal, draws: int, duration: float, dtype) -> dict:
+    """(d): value_and_grad of the tuning batch loss vs the forward batch evaluation."""
+    import jax
+    import jax.numpy as jnp
+
+    from rise_jax.controllers import ControlSettings
+    from rise_jax.gains import default_gains
+    from rise_jax.references import paper_scenario
+    from rise_jax.rollout import SimSettings
+    from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
+    from tuning.loss import LossConfig, make_batch_evaluation, make_batch_loss
+    from tuning.parametrize import GainParametrization
+
+    nom = nominal.astype(dtype)
+    gains = {k: v.astype(dtype) for k, v in default_gains("rise").items()}
+    scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2))
+    settings = SimSettings(duration=duration, record=False, control=ControlSettings(sign="smooth", sign_eps=0.05))
+    param = GainParametrization("rise", gains)
+    sampler = make_batch_sampler(nom, scenario.disturbance, UncertaintySpec())
+    batch = sampler(jax.random.key(0), jnp.arange(draws))
+    keys = jax.random.split(jax.random.key(1), draws)
+    loss = make_batch_loss(model, "rise", param, settings, LossConfig())
+    forward = make_batch_evaluation(model, "rise", settings, LossConfig())
+    z = param.initial_z.astype(dtype)
+    grad_args = (z, nom, batch.params, scenario, batch.disturbance, keys)
+    fwd_args = (param.to_gains(z), nom, batch.params, scenario, batch.disturbance, keys)
+    c_grad, t_grad = _timed(loss, *grad_args, repeats=2)
+    c_fwd, t_fwd = _timed(forward, *fwd_args, repeats=2)
+
+    def temp_bytes(fn, args):
+        analysis = fn.lower(*args).compile().memory_analysis()
+        return None if analysis is None else int(analysis.temp_size_in_bytes)
+
+    return {
+        "draws": draws,
+        "duration_s": duration,
+        "dtype": str(jnp.dtype(dtype)),
+        "forward_s": t_fwd,
+        "value_and_grad_s": t_grad,
+        "value_and_grad_over_forward": t_grad / t_fwd,
+        "forward_compile_s": c_fwd - t_fwd,
+        "value_and_grad_compile_s": c_grad - t_grad,
+        "forward_temp_bytes": temp_bytes(forward, fwd_args),
+        "value_and_grad_temp_bytes": temp_bytes(loss, grad_args),
+    }
+
+
+def single_rollout(model, nominal, duration: float, dtype) -> dict:
+    """(e): one closed-loop RISE rollout of ``duration`` s at batch 1, metrics only."""
+    import jax
+    import jax.numpy as jnp
+
+    from rise_jax.gains import default_gains
+    from rise_jax.references import paper_scenario
+    from rise_jax.rollout import SimSettings, make_rollout
+
+    nom = nominal.astype(dtype)
+    gains = {k: v.astype(dtype) for k, v in default_gains("rise").items()}
+    scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2))
+    rollout = make_rollout(model, "rise", SimSettings(duration=duration, record=False))
+    run = jax.jit(lambda p: rollout(p, nom, gains, scenario).metrics.tracking_cost)
+    true = nom._replace(link_mass=1.3 * nom.link_mass)
+    first, best = _timed(run, true, repeats=2)
+    return {"duration_s": duration, "dtype": str(jnp.dtype(dtype)), "wall_s": best, "compile_s": first - best}
+
+
+def add_arguments(parser) -> None:
+    """The benchmark's options (shared by ``python -m experiments.bench`` and ``rise-jax bench``)."""
+    parser.add_argument("--out", default="results/bench.json")
+    parser.add_argument("--batches", default="1,64,256,1024")
+    parser.add_argument("--steps", type=int, default=1000, help="control steps per measured rollout")
+    parser.add_argument("--dtypes", default="float32,float64")
+    parser.add_argument("--grad-draws", type=int, default=16, help="(d): draws of the gradient batch")
+    parser.add_argument("--grad-duration", type=float, default=2.0, help="(d): horizon of the gradient batch, s")
+    parser.add_argument("--skip-extras", action="store_true", help="only (a)-(c)")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/bench.json")
-    parser.add_argument("--batches", default="1,64,256")
-    parser.add_argument("--steps", type=int, default=2000, help="control steps per measured rollout")
-    parser.add_argument("--dtypes", default="float32,float64")
-    args = parser.parse_args(argv)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+def run(args) -> int:
+    """Run the benchmark; 2 with one line on stderr for bad options or a missing MuJoCo."""
+    try:
+        batches = [int(b) for b in args.batches.split(",")]
+        if min(batches) < 1 or args.steps < 1:
+            raise ValueError
+    except ValueError:
+        print(
+            f"error: --batches must be positive integers separated by commas and --steps >= 1, "
+            f"got --batches {args.batches!r} --steps {args.steps}",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        print("error: the benchmark's reference is MuJoCo, not installed; install it: pip install 'mujoco>=3.1'", file=sys.stderr)
+        return 2
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -99,7 +198,7 @@ def main(argv=None) -> int:
             return jax.lax.scan(step, jnp.concatenate([q0, jnp.zeros_like(q0)]), None, length=args.steps)[0]
 
         rollout = make_rollout(model, "rise", SimSettings(duration=args.steps * dt, record=False))
-        for batch in [int(b) for b in args.batches.split(",")]:
+        for batch in batches:
             factors = jnp.linspace(1.0, 1.3, batch, dtype=dtype)
             params = jax.vmap(lambda f: scale_params(nom, f))(factors)
             q0 = jnp.zeros((batch, model.n_dof), dtype)
@@ -133,6 +232,18 @@ def main(argv=None) -> int:
         "devices": [str(d) for d in jax.devices()],
     }
     print(f"MuJoCo open-loop RK4 (1 thread): {mujoco_rate:.3g} steps/s")
+    if not args.skip_extras:
+        result["gradient"] = gradient_cost(model, nominal, args.grad_draws, args.grad_duration, jnp.float32)
+        g = result["gradient"]
+        print(
+            f"value_and_grad, {g['draws']} draws x {g['duration_s']} s f32: {g['value_and_grad_s']:.2f} s vs forward "
+            f"{g['forward_s']:.2f} s = {g['value_and_grad_over_forward']:.2f}x; XLA temp buffers "
+            f"{(g['value_and_grad_temp_bytes'] or 0) / 2**20:.0f} MiB vs {(g['forward_temp_bytes'] or 0) / 2**20:.0f} MiB",
+            flush=True,
+        )
+        result["single_rollout_15s"] = [single_rollout(model, nominal, 15.0, d) for d in (jnp.float32, jnp.float64)]
+        for r in result["single_rollout_15s"]:
+            print(f"one 15 s rollout, batch 1, {r['dtype']}: {r['wall_s']:.2f} s (compile {r['compile_s']:.1f} s)", flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
     return 0

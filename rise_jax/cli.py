@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_montecarlo(sub)
     add_tune(sub)
     add_check(sub)
+    from experiments.bench import add_arguments as add_bench
+
+    add_bench(sub.add_parser("bench", help="throughput vs MuJoCo, gradient cost, 15 s rollout -> JSON"))
     return parser
 
 
@@ -71,6 +74,10 @@ def main(argv=None) -> int:
     try:
         if args.command == "simulate":
             return _simulate(args)
+        if args.command == "bench":
+            from experiments.bench import run as run_bench
+
+            return run_bench(args)
         if args.command == "tune":
             from tuning.cli import run as run_tune
 

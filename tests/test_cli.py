@@ -60,3 +60,24 @@ def test_bad_gains_and_scenario_content(tmp_path, capsys):
     scenario = _bad_file(tmp_path, "s.toml", "[reference.joint9]\noffset = 1.0\n")
     code, _, err = _run(["simulate", "--scenario", scenario, "--out", str(tmp_path / "o")], capsys)
     assert code == 2 and "joint9" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("extra", [["--batches", "0"], ["--batches", "64,x"], ["--steps", "0"]])
+def test_bench_bad_options_exit_2_with_one_line(tmp_path, capsys, extra):
+    code, _, err = run_cli(main, ["bench", "--out", str(tmp_path / "b.json"), *extra], capsys)
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and "--batches" in err
+
+
+def test_bench_small_run_writes_ratio(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    code, stdout, _ = run_cli(
+        main, ["bench", "--out", str(out), "--batches", "2", "--steps", "20", "--dtypes", "float32", "--skip-extras"], capsys
+    )
+    assert code == 0
+    result = json.loads(out.read_text())
+    assert result["mujoco_rk4_steps_per_s"] > 0
+    (row,) = result["rows"]
+    assert row["batch"] == 2 and row["closed_loop_steps_per_s"] > 0
+    assert result["closed_loop_ratio_to_mujoco"] is None  # no batch >= 256 was measured
+    assert "MuJoCo" in stdout

@@ -48,6 +48,15 @@ class SimSettings:
     # Reverse-mode memory: > 0 wraps every chunk of this many control steps in
     # jax.checkpoint, so the gradient stores one carry per chunk, not every step.
     checkpoint_every: int = 0
+    # Safety margins of the ``safety_violation`` metric (a smooth, differentiable warning
+    # that grows BEFORE a failure, so a tuner gets a gradient away from it; the failure
+    # tests themselves are unchanged): thrust below ``thrust_margin`` x the nominal hover
+    # thrust m_hat_L g (Assumption 2 needs T > 0), and |roll| or |pitch| above
+    # ``tilt_margin`` rad (Assumption 1 needs < pi/2). The defaults sit outside every
+    # successful draw we have seen (T >= ~0.6 x hover, tilt <= ~0.36 rad on scenario 2,
+    # +-30 % per-body draws, saturation on) and inside the ~0.1 s run-up of every failure.
+    thrust_margin: float = 0.25
+    tilt_margin: float = 0.4
 
     def __post_init__(self):
         if not self.dt > 0 or not self.duration > 0:
@@ -60,6 +69,8 @@ class SimSettings:
             raise ValueError("measurement noise levels must be >= 0")
         if int(self.checkpoint_every) != self.checkpoint_every or self.checkpoint_every < 0:
             raise ValueError(f"checkpoint_every must be a non-negative integer, got {self.checkpoint_every}")
+        if not self.thrust_margin > 0 or not 0 < self.tilt_margin < math.pi / 2:
+            raise ValueError("thrust_margin must be > 0 and tilt_margin in (0, pi/2)")
         if not math.isclose(self.control.dt, self.control_period, rel_tol=1e-9):
             object.__setattr__(self, "control", _replace(self.control, dt=self.control_period))
 
@@ -100,6 +111,11 @@ class Metrics(NamedTuple):
     integrated_squared_effort: jnp.ndarray  # (4 + n,) int (u - u_hover)^2 dt, u_hover = [m_L_hat g; 0]
     peak_abs_input: jnp.ndarray  # (4 + n,) max |u| (commanded)
     saturation_time: jnp.ndarray  # (4 + n,) s spent with the command outside the [limits]
+    # int over the good steps (the failing one included) of the squared excursions past the
+    # safety margins, each normalised to 1 at the failure boundary (s):
+    # [relu(T_m - T) / T_m, relu(|roll| - a_m) / (pi/2 - a_m), relu(|pitch| - a_m) / (pi/2 - a_m)]^2
+    safety_violation: jnp.ndarray  # (3,)
+    completed_fraction: jnp.ndarray  # () fraction of the horizon simulated before a failure (1: none)
 
 
 class Trajectory(NamedTuple):
@@ -131,6 +147,7 @@ class _Sums(NamedTuple):
     max_abs_position: jnp.ndarray  # (3,)
     min_thrust: jnp.ndarray
     max_thrust: jnp.ndarray
+    safety: jnp.ndarray  # (3,) sum of the squared normalised margin excursions
 
 
 def initial_state(model, params, scenario, t0=0.0):
@@ -190,6 +207,7 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
         q0, qd0 = initial_state(model, true_params, scenario)
         cstate0 = ctrl.init(gains, nominal_params, jnp.zeros((), dtype), q0, qd0, scenario.reference)
         hover = jnp.zeros(model.n_inputs, dtype).at[0].set(nominal_params.total_mass * model.gravity)
+        thrust_margin = settings.thrust_margin * hover[0]
         n_err = 9 + n
         sums0 = _Sums(
             effort=jnp.zeros(model.n_inputs, dtype),
@@ -202,6 +220,7 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             max_abs_position=jnp.zeros(3, dtype),
             min_thrust=jnp.full((), jnp.inf, dtype),
             max_thrust=jnp.full((), -jnp.inf, dtype),
+            safety=jnp.zeros(3, dtype),
         )
         carry0 = (q0, qd0, cstate0, jnp.int32(OK), jnp.int32(-1), sums0)
 
@@ -234,6 +253,11 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             weight = live.astype(dtype)
             in_final = weight * (t >= final_start - 0.5 * period).astype(dtype)
             outside = ((u < lower) | (u > upper)).astype(dtype)
+            # The failing step counts too: its state q is still good and its command (or the
+            # state it leads to) is what the margins warn about. where(), not a product,
+            # so a NaN of a dead step cannot leak into the sum.
+            excursion = _margin_excursion(u[0], q[3:5], thrust_margin, settings.tilt_margin)
+            safety = jnp.where(ok & jnp.all(jnp.isfinite(excursion)), sums.safety + excursion**2, sums.safety)
             sums = _Sums(
                 effort=sums.effort + weight * (u - hover) ** 2,
                 peak_input=jnp.where(live, jnp.maximum(sums.peak_input, jnp.abs(u)), sums.peak_input),
@@ -245,6 +269,7 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
                 max_abs_position=jnp.where(live, jnp.maximum(sums.max_abs_position, jnp.abs(err[:3])), sums.max_abs_position),
                 min_thrust=jnp.where(live, jnp.minimum(sums.min_thrust, u[0]), sums.min_thrust),
                 max_thrust=jnp.where(live, jnp.maximum(sums.max_thrust, u[0]), sums.max_thrust),
+                safety=safety,
             )
             keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(live, a, b), new, old)  # noqa: E731
             q_out, qd_out = keep(q_next, q), keep(qd_next, qd)
@@ -269,9 +294,16 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             if trajectory is not None:
                 trajectory = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:])[:n_steps], trajectory)
         (_, _, _, status, fail_step, sums) = final_carry
-        return RolloutResult(_metrics(sums, status, fail_step, n, period), trajectory)
+        return RolloutResult(_metrics(sums, status, fail_step, n, period, n_steps), trajectory)
 
     return run
+
+
+def _margin_excursion(thrust, roll_pitch, thrust_margin, tilt_margin):
+    """(3,) excursions past the safety margins, 0 inside them and 1 at the failure boundary."""
+    low_thrust = jax.nn.relu(thrust_margin - thrust) / thrust_margin
+    tilt = jax.nn.relu(jnp.abs(roll_pitch) - tilt_margin) / (jnp.pi / 2 - tilt_margin)
+    return jnp.concatenate([low_thrust[None], tilt])
 
 
 def _failure_code(q, qd, u):
@@ -282,7 +314,7 @@ def _failure_code(q, qd, u):
     ).astype(jnp.int32)
 
 
-def _metrics(sums: _Sums, status, fail_step, n, period) -> Metrics:
+def _metrics(sums: _Sums, status, fail_step, n, period, n_steps) -> Metrics:
     rms = jnp.sqrt(sums.squares / jnp.maximum(sums.count, 1.0))
     final = jnp.sqrt(sums.final_squares / jnp.maximum(sums.final_count, 1.0))
     parts = lambda v: (v[:3], v[3:6], v[6:9], v[9 : 9 + n])  # noqa: E731
@@ -300,6 +332,8 @@ def _metrics(sums: _Sums, status, fail_step, n, period) -> Metrics:
         period * sums.effort,
         sums.peak_input,
         period * sums.saturated,
+        period * sums.safety,
+        sums.count / n_steps,
     )
 
 

@@ -3,6 +3,7 @@
 import csv
 import json
 from dataclasses import replace
+from types import SimpleNamespace
 
 import jax.numpy as jnp
 import numpy as np
@@ -81,12 +82,72 @@ def test_divergent_draw_does_not_poison_the_gradient(problem, tuner):
     draws, keys = tuner.training_draws(0)
     params = draws.params._replace(link_mass=draws.params.link_mass.at[0].multiply(40.0))
     params = params._replace(base_mass=params.base_mass.at[0].multiply(0.05))
-    fn = tuner._train_fns[tuner.config.eps]
+    fn = tuner.train_fn()
     loss, grad, info = fn(z, problem.nominal, params, problem.scenario, draws.disturbance, keys)
     ok = np.asarray(info.ok)
     assert not ok[0] and ok[1:].all()
     assert np.all(np.isfinite(np.asarray(grad)))
-    assert float(info.costs[0]) == problem.loss.failure_cost
+    # The failed draw pays at least the horizon it lost, and the loss is the mean of all draws.
+    lost = 1.0 - float(info.metrics.completed_fraction[0])
+    assert lost > 0 and float(info.costs[0]) >= problem.loss.failure_cost * lost
+    assert float(loss) == pytest.approx(float(np.mean(np.asarray(info.costs))))
+
+
+def test_failing_draw_has_a_gradient_that_lowers_its_cost(problem, tuner):
+    """Failure-aware loss: a failed draw's cost (tracking up to the failure + safety margins +
+    lost horizon) has a finite, nonzero gradient, and a step against it lowers that cost."""
+    z = tuner.param.initial_z
+    draws, keys = tuner.training_draws(0)
+    # A heavy first link on a light base: the thrust command crosses 0 after ~10 steps.
+    params = draws.params._replace(
+        link_mass=draws.params.link_mass.at[0, 0].multiply(10.0), base_mass=draws.params.base_mass.at[0].multiply(0.5)
+    )
+    fn = tuner.train_fn()
+    args = (problem.nominal, params, problem.scenario, draws.disturbance, keys)
+    _, _, info = fn(z, *args)
+    assert not bool(info.ok[0]) and bool(info.used[0])
+    g = np.asarray(info.grads[0])
+    assert np.all(np.isfinite(g)) and np.linalg.norm(g) > 0
+    assert float(info.metrics.safety_violation[0].sum()) > 0  # the margins saw it coming
+    _, _, after = fn(z - 0.02 * g / np.linalg.norm(g), *args)
+    assert float(after.costs[0]) < float(info.costs[0])
+
+
+def test_draw_cost_adds_margins_and_lost_horizon():
+    from tuning.loss import draw_cost
+
+    n = 2
+    metrics = SimpleNamespace(
+        integrated_squared_error=jnp.zeros(9 + n).at[0].set(0.5),
+        integrated_squared_effort=jnp.zeros(4 + n),
+        safety_violation=jnp.asarray([0.0, 0.25, 0.0]),
+        completed_fraction=jnp.asarray(0.75),
+    )
+    config = LossConfig(margin_weight=2.0, failure_cost=4.0)
+    assert float(draw_cost(metrics, config, n)) == pytest.approx(0.5 + 2.0 * 0.25 + 4.0 * 0.25)
+
+
+@pytest.mark.slow
+def test_adam_repairs_gains_that_fail_on_some_draws():
+    """Shipped DOB gains under saturation fail on 2 of these 3 per-body draws within 0.5 s
+    (the nominal CoM estimate is wrong at t = 0); with the failure-aware loss three Adam
+    steps make all three survive. (With a zero-gradient failure cost they could not.)"""
+    from tuning.optimize import _optimizer
+
+    model, nominal = rise_jax.paper_model()
+    settings = SimSettings(duration=0.5, final_window=0.25, saturate=True, checkpoint_every=100)
+    problem = Problem(model, nominal, paper_scenario(2), "dob", default_gains("dob"), settings, UncertaintySpec())
+    config = TuneConfig(iterations=3, draws=3, heldout_draws=1, lr=0.1)
+    tuner = Tuner(problem, config, GainParametrization("dob", problem.initial_gains))
+    z, opt = tuner.param.initial_z, _optimizer(config)
+    state = opt.init(z)
+    successes = []
+    for _ in range(4):
+        _, grad, info = tuner.loss_and_grad(z, 0)  # the same three draws every step
+        successes.append(int(np.sum(np.asarray(info.ok))))
+        updates, state = opt.update(grad, state, z)
+        z = z + updates
+    assert successes[0] <= 1 and successes[-1] == 3, successes
 
 
 def test_short_adam_run_lowers_heldout_cost_and_resume_continues(tmp_path, tuner):

@@ -4,11 +4,24 @@ Per draw, with the rollout's integrated squared errors and efforts,
 
     cost = sum_c w_c int e_c^2 dt  +  w_u sum_j int (u_j - u_hover,j)^2 dt
 
-over the whole-system CoM (x, y, z), the attitude and the joints. A draw that fails
-(NaN, attitude limit, T <= 0) costs ``failure_cost`` with zero gradient, and its
-gradient is dropped: per-draw gradients are taken with ``vmap(value_and_grad)`` and
-only finite ones are averaged, so one bad draw cannot poison the batch with NaNs.
-The batch loss is the mean over draws, or CVaR_alpha (mean of the worst alpha fraction).
+over the whole-system CoM (x, y, z), the attitude and the joints, plus the
+failure-aware terms
+
+    + w_s sum_i int v_i^2 dt        (safety margins, every draw)
+    + failure_cost (1 - f)          (f: fraction of the horizon simulated before a failure)
+
+where v = the rollout's normalised excursions past its safety margins (thrust below
+``SimSettings.thrust_margin`` x hover, |roll|, |pitch| above ``tilt_margin``; 0 inside,
+1 at the failure boundary -- ``Metrics.safety_violation``). The integrals stop at a
+failure (NaN, attitude limit, T <= 0), so a failed draw costs what it accumulated up to
+the failure + its margin term + a penalty for the horizon it lost. The first two are
+smooth in the gains, so a failing draw has a gradient that points away from the failure,
+and the margin term already pushes before anything fails (Assumptions 1 and 2 of the
+paper are what the margins guard). The lost-horizon penalty is piecewise constant in the
+gains (it only ranks the draws). Per-draw gradients come from ``vmap(value_and_grad)``;
+a draw whose cost or gradient is not finite costs ``failure_cost`` and its gradient is
+dropped, so one divergent draw cannot poison the batch with NaNs. The batch loss is the
+mean over draws, or CVaR_alpha (mean of the worst alpha fraction).
 """
 
 from __future__ import annotations
@@ -34,12 +47,14 @@ class LossConfig:
     joint_weight: float = 0.1  # per joint
     effort_weight: float = 1e-6  # per input, 1/(N^2 s) (thrust) or 1/(N^2 m^2 s)
     cvar_alpha: float = 0.0  # 0: mean over draws; 0 < alpha <= 1: mean of the worst alpha fraction
-    failure_cost: float = 1.0  # cost of a failed draw (Table I on scenario 2 costs ~0.01)
+    failure_cost: float = 1.0  # cost of losing the whole horizon (Table I on scenario 2 costs ~0.01)
+    margin_weight: float = 1.0  # w_s, per unit normalised excursion^2 s (0: no safety-margin term)
 
     def __post_init__(self):
         if not 0.0 <= self.cvar_alpha <= 1.0:
             raise ValueError(f"cvar_alpha must be in [0, 1], got {self.cvar_alpha}")
-        if min(self.position_weight) < 0 or min(self.attitude_weight, self.joint_weight, self.effort_weight) < 0:
+        weights = (self.attitude_weight, self.joint_weight, self.effort_weight, self.margin_weight, self.failure_cost)
+        if min(self.position_weight) < 0 or min(weights) < 0:
             raise ValueError("loss weights must be >= 0")
 
 
@@ -54,7 +69,16 @@ def draw_cost(metrics, config: LossConfig, n_joints: int):
             jnp.full(n_joints, config.joint_weight, sq.dtype),
         ]
     )
-    return jnp.sum(weights * sq) + config.effort_weight * jnp.sum(metrics.integrated_squared_effort)
+    tracking = jnp.sum(weights * sq) + config.effort_weight * jnp.sum(metrics.integrated_squared_effort)
+    margin = config.margin_weight * jnp.sum(metrics.safety_violation)
+    return tracking + margin + config.failure_cost * (1.0 - metrics.completed_fraction)
+
+
+def _guarded_cost(metrics, config: LossConfig, n_joints: int):
+    """(cost, finite): a non-finite cost becomes ``failure_cost`` (its gradient is dropped)."""
+    cost = draw_cost(metrics, config, n_joints)
+    finite = jnp.isfinite(cost)
+    return jnp.where(finite, cost, config.failure_cost), finite
 
 
 def aggregate(costs, config: LossConfig):
@@ -69,7 +93,9 @@ def aggregate(costs, config: LossConfig):
 
 class BatchInfo(NamedTuple):
     costs: jnp.ndarray  # (B,)
-    ok: jnp.ndarray  # (B,) bool, rollout ok and finite gradient
+    ok: jnp.ndarray  # (B,) bool, the rollout did not fail
+    used: jnp.ndarray  # (B,) bool, finite cost and gradient: counted in the batch gradient
+    grads: jnp.ndarray  # (B, P) d cost_b / dz per draw (as computed; not masked)
     metrics: object  # stacked Metrics
 
 
@@ -88,21 +114,22 @@ def make_batch_loss(model, controller: str, param, settings, config: LossConfig)
 
     def one(z, nominal, params, scenario, key):
         metrics = rollout(params, nominal, param.to_gains(z), scenario, key).metrics
-        cost = draw_cost(metrics, config, n)
-        ok = (metrics.status == OK) & jnp.isfinite(cost)
-        return jnp.where(ok, cost, config.failure_cost), (metrics, ok)
+        cost, finite = _guarded_cost(metrics, config, n)
+        return cost, (metrics, finite)
 
     per_draw = jax.vmap(jax.value_and_grad(one, has_aux=True), in_axes=_AXES)
 
     def loss_and_grad(z, nominal, draw_params, scenario, disturbances, keys):
         scenarios = _batched_scenario(scenario, disturbances)
-        (costs, (metrics, ok)), grads = per_draw(z, nominal, draw_params, scenarios, keys)
-        ok = ok & jnp.all(jnp.isfinite(grads), axis=1)
+        (costs, (metrics, finite)), grads = per_draw(z, nominal, draw_params, scenarios, keys)
+        used = finite & jnp.all(jnp.isfinite(grads), axis=1)
         loss, tail = aggregate(costs, config)
-        weight = tail * ok
-        safe = jnp.where(ok[:, None], grads, 0.0)
-        grad = jnp.sum(weight[:, None] * safe, axis=0) / jnp.maximum(jnp.sum(weight), 1.0)
-        return loss, grad, BatchInfo(costs, ok, metrics)
+        weight = tail * used
+        safe = jnp.where(used[:, None], grads, 0.0)
+        # Divided by the number of draws in the objective (not only the used ones): a
+        # dropped draw contributes 0, it does not inflate the others' weight.
+        grad = jnp.sum(weight[:, None] * safe, axis=0) / jnp.maximum(jnp.sum(tail), 1.0)
+        return loss, grad, BatchInfo(costs, metrics.status == OK, used, grads, metrics)
 
     return jax.jit(loss_and_grad)
 
@@ -114,9 +141,7 @@ def make_batch_evaluation(model, controller: str, settings, config: LossConfig):
 
     def one(gains, nominal, params, scenario, key):
         metrics = rollout(params, nominal, gains, scenario, key).metrics
-        cost = draw_cost(metrics, config, n)
-        ok = (metrics.status == OK) & jnp.isfinite(cost)
-        return jnp.where(ok, cost, config.failure_cost), metrics
+        return _guarded_cost(metrics, config, n)[0], metrics
 
     batched = jax.vmap(one, in_axes=_AXES)
 

@@ -84,18 +84,41 @@ class Problem:
 
 
 class Tuner:
-    """Holds compiled loss/evaluation functions and the draw streams of one problem."""
+    """Holds compiled loss/evaluation functions and the draw streams of one problem.
+
+    The compiled functions depend only on the problem and the parametrisation (and, for
+    the training loss, on eps), never on the rest of the TuneConfig, so
+    :meth:`with_config` can hand them to a tuner with other iterations, method, lr, ...
+    """
 
     def __init__(self, problem: Problem, config: TuneConfig, param: GainParametrization):
         self.problem, self.config, self.param = problem, config, param
         p = problem
         self.sampler = make_batch_sampler(p.nominal, p.scenario.disturbance, p.uncertainty)
-        self.key = jax.random.key(config.seed)
-        self._train_fns: dict[float, object] = {}
+        self._train_fns: dict[float, object] = {}  # eps -> jitted batch loss; shared by with_config
         eval_settings = replace(p.settings, record=False, control=replace(p.settings.control, sign="exact"))
         self.evaluate_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss)
-        self.heldout = self._draws(HELD_OUT_STREAM, config.heldout_draws)
+        self._set_streams()
         self.rollouts = 0
+
+    def _set_streams(self):
+        self.key = jax.random.key(self.config.seed)
+        self.heldout = self._draws(HELD_OUT_STREAM, self.config.heldout_draws)
+
+    def with_config(self, **changes) -> "Tuner":
+        """A tuner for ``replace(config, **changes)`` sharing this one's compiled functions.
+
+        Changing ``eps`` reuses a compiled loss when one exists for that width; changing
+        ``seed`` or ``heldout_draws`` re-draws the held-out set (jit recompiles only for a
+        new batch size). The rollout counter starts at 0.
+        """
+        other = object.__new__(Tuner)
+        other.__dict__.update(self.__dict__)
+        other.config = replace(self.config, **changes)
+        if other.config.seed != self.config.seed or other.config.heldout_draws != self.config.heldout_draws:
+            other._set_streams()
+        other.rollouts = 0
+        return other
 
     def train_settings(self, eps: float) -> SimSettings:
         s = self.problem.settings
@@ -111,7 +134,8 @@ class Tuner:
         stream = iteration + 1 if self.config.fresh_draws else 0
         return self._draws(stream, self.config.draws)
 
-    def loss_and_grad(self, z, iteration: int):
+    def train_fn(self, iteration: int = 0):
+        """The compiled batch loss (``make_batch_loss``) for iteration's smooth-sign width."""
         eps = self.config.eps_at(iteration)
         fn = self._train_fns.get(eps)
         if fn is None:
@@ -119,6 +143,10 @@ class Tuner:
                 self._train_fns.clear()
             fn = make_batch_loss(self.problem.model, self.problem.controller, self.param, self.train_settings(eps), self.problem.loss)
             self._train_fns[eps] = fn
+        return fn
+
+    def loss_and_grad(self, z, iteration: int):
+        fn = self.train_fn(iteration)
         (draws, keys) = self.training_draws(iteration)
         self.rollouts += self.config.draws
         return fn(z, self.problem.nominal, draws.params, self.problem.scenario, draws.disturbance, keys)

@@ -10,6 +10,8 @@ step then changes every gain by a similar *relative* amount. Frozen entries keep
 initial value. With ``enforce_theorem2`` the RISE entries Lambda_u2 / Lambda_f2 get the
 lower bound 0.5 (1 + margin), so 2 Lambda_2 > I holds at every iterate (Theorem 2); an
 initial point below it (Table I's joint channels) is projected and the projection reported.
+A lower bound may be an array of the gain's shape (one floor per channel): that is how
+``--enforce-lemma2`` puts Lemma 2's per-channel floor on Lambda_3 (tuning/lemma2.py).
 """
 
 from __future__ import annotations
@@ -24,9 +26,11 @@ from rise_jax.gains import GAIN_SPECS
 DEFAULT_LOWER = 1e-6
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Bounds:
-    lower: float = DEFAULT_LOWER
+    """``lower``: a number or an array of the gain's shape (per-channel floors); ``upper``: a number or None."""
+
+    lower: float | np.ndarray = DEFAULT_LOWER
     upper: float | None = None
 
 
@@ -55,28 +59,42 @@ class GainParametrization:
         if enforce_theorem2 and controller == "rise":
             for name in ("Lambda_u2", "Lambda_f2"):
                 old = bounds.get(name, Bounds())
-                bounds[name] = Bounds(max(old.lower, 0.5 * (1 + theorem2_margin)), old.upper)
+                bounds[name] = Bounds(np.maximum(old.lower, 0.5 * (1 + theorem2_margin)), old.upper)
         self.bounds = {name: bounds.get(name, Bounds()) for name in self.names}
+        self._lower = {}  # name -> flat float64 array of the gain's size
         for name, b in self.bounds.items():
-            if not b.lower > 0 or (b.upper is not None and not b.upper > b.lower):
-                raise ValueError(f"bounds of {name} must satisfy 0 < lower < upper, got {b}")
-        self.projected: list[str] = []  # entries the initial point had to be moved for
-        self.initial_z = self.to_z(initial)
+            size = int(np.prod(self.shapes[name])) if self.shapes[name] else 1
+            lower = np.asarray(b.lower, dtype=np.float64)
+            if lower.ndim and lower.shape != self.shapes[name]:
+                raise ValueError(f"lower bound of {name} has shape {lower.shape}, the gain has {self.shapes[name]}")
+            self._lower[name] = np.broadcast_to(lower.ravel() if lower.ndim else lower, (size,)).copy()
+            if not np.all(self._lower[name] > 0) or (b.upper is not None and not np.all(b.upper > self._lower[name])):
+                raise ValueError(f"bounds of {name} must satisfy 0 < lower < upper, got lower {b.lower}, upper {b.upper}")
+        self.projected: list[str] = []  # gains the initial point had to be moved for
+        self.projected_entries: dict[str, list[int]] = {}  # ... and which of their entries
+        self.initial_z = self.to_z(initial, record=True)
+
+    def lower(self, name: str) -> np.ndarray:
+        """The lower bound of ``name`` per entry (flat)."""
+        return self._lower[name]
 
     @property
     def size(self) -> int:
         return int(sum(int(np.prod(s)) if s else 1 for s in self.shapes.values()))
 
-    def to_z(self, gains: dict) -> jnp.ndarray:
-        """Unconstrained vector of ``gains`` (entries outside their bounds are projected in)."""
+    def to_z(self, gains: dict, record: bool = False) -> jnp.ndarray:
+        """Unconstrained vector of ``gains`` (entries outside their bounds are projected in;
+        with ``record`` the projected gains and entries are noted in ``projected*``)."""
         parts = []
         for name in self.names:
             b = self.bounds[name]
-            g = np.atleast_1d(np.asarray(gains[name], dtype=np.float64))
-            lo, hi = b.lower, b.upper
+            g = np.asarray(gains[name], dtype=np.float64).ravel()
+            lo, hi = self._lower[name], b.upper
             inside_lo = lo * (1 + 1e-3) + 1e-12
-            if np.any(g < inside_lo) or (hi is not None and np.any(g > hi * (1 - 1e-3))):
+            outside = (g < inside_lo) | ((g > hi * (1 - 1e-3)) if hi is not None else False)
+            if record and np.any(outside):
                 self.projected.append(name)
+                self.projected_entries[name] = [int(i) for i in np.flatnonzero(outside)]
             if hi is None:
                 g = np.maximum(g, inside_lo)
                 parts.append(np.log(g - lo))
@@ -95,11 +113,11 @@ class GainParametrization:
             size = int(np.prod(shape)) if shape else 1
             piece = z[offset : offset + size]
             offset += size
-            b = self.bounds[name]
+            b, lower = self.bounds[name], self._lower[name]
             if b.upper is None:
-                g = b.lower + jnp.exp(piece)
+                g = lower + jnp.exp(piece)
             else:
-                a, c = np.log(b.lower), np.log(b.upper)
+                a, c = np.log(lower), np.log(b.upper)
                 g = jnp.exp(a + (c - a) * jax_sigmoid(piece))
             gains[name] = g.reshape(shape)
         return gains

@@ -211,7 +211,50 @@ def test_tune_cli_writes_report(tmp_path, capsys):
     assert (out / "gains.json").exists() and (out / "learning_curves.png").stat().st_size > 1000
     capsys.readouterr()
     for bad, needle in ((["--draws", "0"], "--draws"), (["--cvar", "2"], "--cvar"), (["--resume"], "no checkpoint"),
-                        (["--freeze", "K_zz"], "unknown gain"), (["--bound", "K_up=abc"], "LOWER:UPPER")):  # fmt: skip
+                        (["--freeze", "K_zz"], "unknown gain"), (["--bound", "K_up=abc"], "LOWER:UPPER"),
+                        (["--enforce-lemma2", "--controller", "dob"], "RISE controller only"),
+                        (["--enforce-lemma2", "--freeze", "Lambda_u3"], "Lambda_u3 free")):  # fmt: skip
         code = main(["tune", "--out", str(tmp_path / "bad")] + bad)
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 2 and len(err) == 1 and needle in err[0], (bad, err)
+
+
+def test_array_lower_bounds_hold_per_entry_and_report_projected_entries():
+    gains = default_gains("rise")
+    floor = np.asarray([0.05, 0.5, 0.02, 0.02, 0.001, 0.2])  # Lambda_f3: Table I is below it on entries 1 and 5
+    param = GainParametrization("rise", gains, bounds={"Lambda_f3": Bounds(floor)})
+    assert param.projected_entries == {"Lambda_f3": [1, 5]}
+    back = np.asarray(param.to_gains(param.initial_z)["Lambda_f3"])
+    np.testing.assert_allclose(back[[0, 2, 3, 4]], np.asarray(gains["Lambda_f3"])[[0, 2, 3, 4]], rtol=1e-9)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        g = param.to_gains(jnp.asarray(rng.normal(scale=5.0, size=param.size)))
+        assert np.all(np.asarray(g["Lambda_f3"]) >= floor)
+    with pytest.raises(ValueError, match="shape"):
+        GainParametrization("rise", gains, bounds={"Lambda_f3": Bounds(floor[:3])})
+
+
+def test_lemma2_floors_hold_at_every_iterate(problem):
+    """--enforce-lemma2: with Lambda_3 floored at 1.1 x Lemma 2's bound evaluated at Lambda_2's
+    lower bound, theory.check_conditions passes Lemma 2 on every channel for any z."""
+    from rise_jax.theory import check_conditions, nd_for_draws
+    from tuning.lemma2 import lemma2_floors
+    from tuning.optimize import training_draw_set
+
+    config = TuneConfig(draws=2)
+    draws, _ = training_draw_set(problem, config)
+    bounds, info = lemma2_floors(problem, draws, time_step=0.05)
+    param = GainParametrization("rise", problem.initial_gains, bounds=bounds, enforce_theorem2=True)
+    assert info["lambda2_at"]["Lambda_u2"] == [0.51, 0.51]
+    np.testing.assert_allclose(info["lambda3_lower"]["Lambda_u3"], 1.1 * np.asarray(info["required_lambda3"]["Lambda_u3"]))
+    assert "Lambda_u3" in param.projected_entries  # Table I's 0.1 is below the x-y floor
+    times = np.arange(0.0, problem.settings.duration + 0.025, 0.05)
+    n_d, n_d_dot = nd_for_draws(problem.model, problem.nominal, problem.scenario.reference, draws, times)
+    rng = np.random.default_rng(2)
+    for z in [param.initial_z] + [jnp.asarray(rng.normal(scale=3.0, size=param.size)) for _ in range(5)]:
+        checks = check_conditions(param.to_gains(z), n_d, n_d_dot, problem.model.n_joints)
+        assert all(c.lemma2 and c.theorem2 for c in checks), [c for c in checks if not c.lemma2]
+    with pytest.raises(ValueError, match="upper bound"):
+        lemma2_floors(problem, draws, bounds={"Lambda_u3": Bounds(1e-6, 1e-3)}, time_step=0.05)
+    with pytest.raises(ValueError, match="free"):
+        lemma2_floors(problem, draws, frozen=("Lambda_f3",), time_step=0.05)

@@ -42,6 +42,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--freeze", default="", help="comma-separated gain names kept fixed")
     p.add_argument("--bound", action="append", default=[], help="NAME=LOWER:UPPER (repeatable)")
     p.add_argument("--enforce-theorem2", action="store_true", help="keep 2*Lambda_2 > 1 (RISE)")
+    p.add_argument("--enforce-lemma2", action="store_true",
+                   help="keep Lambda_3 >= 1.1 x Lemma 2's bound on the training draws (RISE; implies --enforce-theorem2)")
     p.add_argument("--no-saturation", action="store_true", help="do not clip inputs to the model's [limits]")
     p.add_argument("--noise-q", type=float, default=0.0, help="measurement noise std on q")
     p.add_argument("--noise-qd", type=float, default=0.0, help="measurement noise std on qd")
@@ -74,7 +76,8 @@ def run(args) -> int:
 
     from rise_jax.uncertainty import UncertaintySpec
     from tuning.loss import LossConfig
-    from tuning.optimize import Problem, RunFiles, TuneConfig, Tuner, run_tuning
+    from tuning.lemma2 import lemma2_floors
+    from tuning.optimize import Problem, RunFiles, TuneConfig, Tuner, run_tuning, training_draw_set
     from tuning.parametrize import GainParametrization, parse_bounds
 
     settings = replace(
@@ -96,9 +99,19 @@ def run(args) -> int:
             eps=args.eps, eps_final=args.eps_final, seed=args.seed, popsize=args.popsize,
         )  # fmt: skip
         frozen = tuple(n.strip() for n in args.freeze.split(",") if n.strip())
+        bounds = parse_bounds(args.bound)
+        problem = Problem(model, nominal, scenario, args.controller, gains, settings, spec, loss)
+        GainParametrization(args.controller, gains, frozen=frozen, bounds=bounds)  # names and bounds first (cheap)
+        lemma2 = None
+        if args.enforce_lemma2:
+            if args.controller != "rise":
+                raise ValueError(f"--enforce-lemma2 applies to the RISE controller only, not {args.controller}")
+            draws, _ = training_draw_set(problem, config)
+            bounds, lemma2 = lemma2_floors(problem, draws, frozen, bounds)
         param = GainParametrization(
-            args.controller, gains, frozen=frozen, bounds=parse_bounds(args.bound), enforce_theorem2=args.enforce_theorem2
-        )
+            args.controller, gains, frozen=frozen, bounds=bounds,
+            enforce_theorem2=args.enforce_theorem2 or args.enforce_lemma2,
+        )  # fmt: skip
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     out = Path(args.out)
@@ -109,7 +122,6 @@ def run(args) -> int:
     if violations and not args.enforce_theorem2:
         print(f"note: initial gains violate Theorem 2's 2*Lambda_2 > 1 on {', '.join(violations)} "
               "(--enforce-theorem2 keeps it)")  # fmt: skip
-    problem = Problem(model, nominal, scenario, args.controller, gains, settings, spec, loss)
     start = time.perf_counter()
     tuner = Tuner(problem, config, param)
     files = RunFiles(out, args.controller)
@@ -130,6 +142,7 @@ def run(args) -> int:
         "initial": tuner.evaluate_heldout(gains),
         "tuned": tuner.evaluate_heldout(result["best_gains"]),
         "initial_projected": sorted(set(param.projected)),
+        "initial_projected_entries": param.projected_entries,
         "best_iteration": int(result["best"]["iteration"]),
         "rollouts_used": int(result["rollouts"]),
         "wall_time_s": wall,
@@ -138,6 +151,9 @@ def run(args) -> int:
         "uncertainty": asdict(spec),
         "duration_s": settings.duration,
     }
+    if lemma2 is not None:
+        projected = {k: v for k, v in param.projected_entries.items() if k in ("Lambda_u3", "Lambda_f3")}
+        report["lemma2"] = dict(lemma2, projected=projected)
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     plot_learning_curves(out / "history.csv", out / "learning_curves.png", title=f"{args.controller} / {args.method}")
     i, t = report["initial"], report["tuned"]

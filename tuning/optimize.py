@@ -102,7 +102,6 @@ class Tuner:
         self.rollouts = 0
 
     def _set_streams(self):
-        self.key = jax.random.key(self.config.seed)
         self.heldout = self._draws(HELD_OUT_STREAM, self.config.heldout_draws)
 
     def with_config(self, **changes) -> "Tuner":
@@ -125,14 +124,10 @@ class Tuner:
         return replace(s, record=False, control=replace(s.control, sign="smooth", sign_eps=eps))
 
     def _draws(self, stream: int, count: int):
-        key = jax.random.fold_in(self.key, stream)
-        draws = self.sampler(key, np.arange(count))
-        keys = jax.random.split(jax.random.fold_in(key, 7), count)
-        return draws, keys
+        return _draw_set(self.sampler, self.config.seed, stream, count)
 
     def training_draws(self, iteration: int):
-        stream = iteration + 1 if self.config.fresh_draws else 0
-        return self._draws(stream, self.config.draws)
+        return self._draws(_training_stream(self.config, iteration), self.config.draws)
 
     def train_fn(self, iteration: int = 0):
         """The compiled batch loss (``make_batch_loss``) for iteration's smooth-sign width."""
@@ -163,6 +158,25 @@ class Tuner:
         draws, keys = self.heldout
         costs, m = self.evaluate_fn(gains, self.problem.nominal, draws.params, self.problem.scenario, draws.disturbance, keys)
         return heldout_report(np.asarray(costs), m, self.problem.settings)
+
+
+def _draw_set(sampler, seed: int, stream: int, count: int):
+    """(Draws, noise keys) of one stream: draw i depends only on (seed, stream, i)."""
+    key = jax.random.fold_in(jax.random.key(seed), stream)
+    draws = sampler(key, np.arange(count))
+    keys = jax.random.split(jax.random.fold_in(key, 7), count)
+    return draws, keys
+
+
+def _training_stream(config: TuneConfig, iteration: int) -> int:
+    return iteration + 1 if config.fresh_draws else 0
+
+
+def training_draw_set(problem: Problem, config: TuneConfig, iteration: int = 0):
+    """The training (Draws, keys) a Tuner of ``problem`` / ``config`` uses at ``iteration``
+    (available before a Tuner exists: ``--enforce-lemma2`` needs them for the bounds)."""
+    sampler = make_batch_sampler(problem.nominal, problem.scenario.disturbance, problem.uncertainty)
+    return _draw_set(sampler, config.seed, _training_stream(config, iteration), config.draws)
 
 
 def heldout_report(costs: np.ndarray, metrics, settings: SimSettings, confidence: float = 0.95) -> dict:

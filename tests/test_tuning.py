@@ -157,14 +157,9 @@ def test_short_adam_run_lowers_heldout_cost_and_resume_continues(tmp_path, tuner
     assert full["rollouts"] == 4 * 3
 
     # Interrupted after 2 iterations, then resumed: the same history and the same gains.
-    tuner.rollouts = 0
-    half = replace(tuner.config, iterations=2)
     files = RunFiles(tmp_path / "resumed", "rise")
-    tuner.config = half
-    run_tuning(tuner, files, log=lambda *_: None)
-    tuner.config = replace(half, iterations=4)
-    resumed = run_tuning(tuner, files, resume=True, log=lambda *_: None)
-    tuner.config = replace(half, iterations=4)
+    run_tuning(tuner.with_config(iterations=2), files, log=lambda *_: None)
+    resumed = run_tuning(tuner.with_config(iterations=4), files, resume=True, log=lambda *_: None)
     got = [r["train_loss"] for r in resumed["history"]]
     want = [r["train_loss"] for r in full["history"]]
     np.testing.assert_allclose(got, want, rtol=1e-12)
@@ -176,13 +171,8 @@ def test_short_adam_run_lowers_heldout_cost_and_resume_continues(tmp_path, tuner
 
 @pytest.mark.parametrize("method", ["cmaes", "random"])
 def test_derivative_free_baselines_respect_the_rollout_budget(tmp_path, tuner, method):
-    tuner.rollouts = 0
-    config = tuner.config
-    tuner.config = replace(config, method=method, popsize=2, iterations=4)
-    try:
-        result = run_tuning(tuner, RunFiles(tmp_path / method, "rise"), log=lambda *_: None)
-    finally:
-        tuner.config = config
+    other = tuner.with_config(method=method, popsize=2, iterations=4)
+    result = run_tuning(other, RunFiles(tmp_path / method, "rise"), log=lambda *_: None)
     assert 0 < result["rollouts"] <= 4 * 3
     assert np.isfinite(result["best"]["cost"])
 
@@ -258,3 +248,15 @@ def test_lemma2_floors_hold_at_every_iterate(problem):
         lemma2_floors(problem, draws, bounds={"Lambda_u3": Bounds(1e-6, 1e-3)}, time_step=0.05)
     with pytest.raises(ValueError, match="free"):
         lemma2_floors(problem, draws, frozen=("Lambda_f3",), time_step=0.05)
+
+
+def test_with_config_shares_compiled_functions(tuner):
+    other = tuner.with_config(iterations=7, method="cmaes", lr=0.3)
+    assert other.config.iterations == 7 and other.config.method == "cmaes" and tuner.config.method == "adam"
+    assert other.train_fn() is tuner.train_fn() and other.evaluate_fn is tuner.evaluate_fn
+    assert other.heldout is tuner.heldout and other.rollouts == 0
+    reseeded = tuner.with_config(seed=5)
+    assert reseeded.evaluate_fn is tuner.evaluate_fn
+    assert not np.allclose(np.asarray(reseeded.heldout[0].params.base_mass), np.asarray(tuner.heldout[0].params.base_mass))
+    with pytest.raises(ValueError, match="method"):
+        tuner.with_config(method="sgd")

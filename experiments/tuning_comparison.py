@@ -23,7 +23,7 @@ import csv
 import json
 import math
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -100,8 +100,7 @@ def run_method(tuner, base_config, method, initial, out: Path, scenario_name: st
     from rise_jax.gains import save_gains
     from tuning.optimize import RunFiles, run_tuning
 
-    tuner.config = replace(base_config, method=method)
-    tuner.rollouts = 0
+    tuner = tuner.with_config(method=method)  # shares the compiled loss and evaluation
     files = RunFiles(out, tuner.problem.controller)
     log(f"=== {scenario_name} / {tuner.problem.controller} / {method}: budget {base_config.iterations * base_config.draws} rollouts")
     start = time.perf_counter()
@@ -199,19 +198,19 @@ def eps_sweep(args, out: Path):
 
     scenario_name, controller = args.scenarios.split(",")[0], args.controllers.split(",")[0]
     problem = build_problem(scenario_name, controller, args.duration, args.eps, args.checkpoint_every)
-    tuner, base = make_tuner(problem, args)
+    tuner, _ = make_tuner(problem, args)
     z0 = tuner.param.initial_z
     initial = tuner.evaluate_heldout(problem.initial_gains)
     rows, grads = [], {}
     for eps in (0.01, 0.05, 0.2):
-        tuner.config = replace(base, eps=eps, iterations=args.sweep_iterations)
+        sweep = tuner.with_config(eps=eps, iterations=args.sweep_iterations)
         t0 = time.perf_counter()
-        _, g, _ = tuner.loss_and_grad(z0, 0)
+        _, g, _ = sweep.loss_and_grad(z0, 0)
         grads[eps] = np.asarray(g)
         t_grad = time.perf_counter() - t0
-        tuner.rollouts = 0
+        sweep.rollouts = 0
         d = out / f"eps_{eps:g}"
-        result = run_tuning(tuner, RunFiles(d, controller), log=log)
+        result = run_tuning(sweep, RunFiles(d, controller), log=log)
         g0 = grads[0.01]
         cos = float(np.dot(grads[eps], g0) / (np.linalg.norm(grads[eps]) * np.linalg.norm(g0) + 1e-300))
         best = result["best"]["report"]

@@ -203,7 +203,8 @@ def test_tune_cli_writes_report(tmp_path, capsys):
     for bad, needle in ((["--draws", "0"], "--draws"), (["--cvar", "2"], "--cvar"), (["--resume"], "no checkpoint"),
                         (["--freeze", "K_zz"], "unknown gain"), (["--bound", "K_up=abc"], "LOWER:UPPER"),
                         (["--enforce-lemma2", "--controller", "dob"], "RISE controller only"),
-                        (["--enforce-lemma2", "--freeze", "Lambda_u3"], "Lambda_u3 free")):  # fmt: skip
+                        (["--enforce-lemma2", "--freeze", "Lambda_u3"], "Lambda_u3 free"),
+                        (["--tilt-margin", "2"], "tilt_margin"), (["--margin-weight", "-1"], "weights")):  # fmt: skip
         code = main(["tune", "--out", str(tmp_path / "bad")] + bad)
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 2 and len(err) == 1 and needle in err[0], (bad, err)

@@ -39,6 +39,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--effort-weight", type=float, default=1e-6)
     p.add_argument("--attitude-weight", type=float, default=0.1)
     p.add_argument("--joint-weight", type=float, default=0.1)
+    p.add_argument("--margin-weight", type=float, default=1.0,
+                   help="weight of the safety-margin term (0: off); see --thrust-margin, --tilt-margin")
+    p.add_argument("--thrust-margin", type=float, default=0.25, help="safety margin: thrust below this x hover")
+    p.add_argument("--tilt-margin", type=float, default=0.4, help="safety margin: |roll|, |pitch| above this (rad)")
+    p.add_argument("--failure-cost", type=float, default=1.0, help="cost of losing the whole horizon to a failure")
     p.add_argument("--freeze", default="", help="comma-separated gain names kept fixed")
     p.add_argument("--bound", action="append", default=[], help="NAME=LOWER:UPPER (repeatable)")
     p.add_argument("--enforce-theorem2", action="store_true", help="keep 2*Lambda_2 > 1 (RISE)")
@@ -80,18 +85,21 @@ def run(args) -> int:
     from tuning.optimize import Problem, RunFiles, TuneConfig, Tuner, run_tuning, training_draw_set
     from tuning.parametrize import GainParametrization, parse_bounds
 
-    settings = replace(
-        settings,
-        saturate=not args.no_saturation,
-        noise_q=args.noise_q,
-        noise_qd=args.noise_qd,
-        checkpoint_every=args.checkpoint_every if args.checkpoint_every < settings.n_steps else 0,
-    )
     try:
+        settings = replace(
+            settings,
+            saturate=not args.no_saturation,
+            noise_q=args.noise_q,
+            noise_qd=args.noise_qd,
+            checkpoint_every=args.checkpoint_every if args.checkpoint_every < settings.n_steps else 0,
+            thrust_margin=args.thrust_margin,
+            tilt_margin=args.tilt_margin,
+        )
         spec = UncertaintySpec(distribution=args.distribution, magnitude=args.uncertainty)
         loss = LossConfig(
             attitude_weight=args.attitude_weight, joint_weight=args.joint_weight,
             effort_weight=args.effort_weight, cvar_alpha=args.cvar,
+            margin_weight=args.margin_weight, failure_cost=args.failure_cost,
         )  # fmt: skip
         config = TuneConfig(
             method=args.method, iterations=args.iterations, draws=args.draws, heldout_draws=args.heldout_draws,
@@ -148,6 +156,7 @@ def run(args) -> int:
         "wall_time_s": wall,
         "config": asdict(config),
         "loss": asdict(loss),
+        "safety_margins": {"thrust_fraction_of_hover": settings.thrust_margin, "tilt_rad": settings.tilt_margin},
         "uncertainty": asdict(spec),
         "duration_s": settings.duration,
     }

@@ -193,6 +193,7 @@ def heldout_report(costs: np.ndarray, metrics, settings: SimSettings, confidence
         "p95_cost": float(np.percentile(costs, 95)),
         "success_rate": float(ok.mean()),
         "success_ci": [low, high],
+        "mean_completed_fraction": float(np.mean(np.asarray(metrics.completed_fraction))),
         "median_final_rms_position_error_m": float(np.median(final_pos[good])),
         "median_final_rms_position_error_xyz_m": np.median(final_axes[good], axis=0).tolist(),
         "p95_final_rms_position_error_m": float(np.percentile(final_pos[good], 95)),

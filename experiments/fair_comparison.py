@@ -28,6 +28,7 @@ import argparse
 import csv
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -71,6 +72,7 @@ def run_one(scenario_name: str, controller: str, args, out: Path) -> dict:
     from tuning.parametrize import GainParametrization
 
     problem = build_problem(scenario_name, controller, args.duration, args.eps, args.checkpoint_every)
+    problem.loss = replace(problem.loss, margin_weight=args.margin_weight)
     config = TuneConfig(
         method="adam", iterations=args.iterations, draws=args.draws, heldout_draws=args.heldout_draws,
         eval_every=args.eval_every, lr=args.lr, eps=args.eps, seed=args.seed,
@@ -195,6 +197,7 @@ def main(argv=None) -> int:
     p.add_argument("--eval-every", type=int, default=4)
     p.add_argument("--lr", type=float, default=0.05)
     p.add_argument("--eps", type=float, default=0.05)
+    p.add_argument("--margin-weight", type=float, default=1.0, help="LossConfig.margin_weight (the same for every controller)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--checkpoint-every", type=int, default=500)
     p.add_argument("--scenarios", default="2,experiments/scenarios/figure8_climb.toml")

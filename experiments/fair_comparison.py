@@ -160,6 +160,10 @@ def plot(summaries, png: Path) -> None:
     fig, axes = plt.subplots(len(scenarios), 2, figsize=(12, 4 * len(scenarios)), squeeze=False)
     for row, sc in zip(axes, scenarios):
         mine = [s for s in summaries if s["scenario"] == sc]
+        # Failed draws have no (or a truncated) final window: drawn as x on a line above the rest.
+        ok_errors = [e for s in mine for side in ("test_initial", "test_tuned")
+                     for e, good in zip(s[side]["per_draw_final_rms_m"], s[side]["per_draw_ok"]) if good]  # fmt: skip
+        fail_y = 2e3 * max(ok_errors) if ok_errors else 1.0
         for k, s in enumerate(mine):
             x, y = zip(*s["curve"])
             row[0].step(x, y, where="post", color=f"C{k}", label=s["controller"])
@@ -170,15 +174,18 @@ def plot(summaries, png: Path) -> None:
                 jitter = np.linspace(-0.06, 0.06, err.size)
                 xs = k + offset + jitter
                 row[1].scatter(xs[ok], err[ok], s=12, color=f"C{k}", alpha=alpha)
-                row[1].scatter(xs[~ok], err[~ok], s=18, marker="x", color="k", alpha=alpha)
+                row[1].scatter(xs[~ok], np.full((~ok).sum(), fail_y), s=18, marker="x", color="k", alpha=alpha)
         row[0].set_title(f"{sc}: best held-out cost (exact sign)")
         row[0].set_xlabel("training rollouts used")
         row[0].set_yscale("log")
         row[0].legend()
         row[0].grid(alpha=0.3)
-        row[1].set_xticks(range(len(mine)), [f"{s['controller']}\ninitial | tuned" for s in mine])
+        ticks = [f"{s['controller']}\ninitial | tuned\nok {s['test_initial']['successes']} | {s['test_tuned']['successes']}"
+                 f" of {s['test_tuned']['draws']}" for s in mine]  # fmt: skip
+        row[1].set_xticks(range(len(mine)), ticks)
+        row[1].axhline(fail_y / 1.4, color="0.7", lw=0.8)
         row[1].set_yscale("log")
-        row[1].set_ylabel("final-window RMS CoM error (mm), x = failed")
+        row[1].set_ylabel("final-window RMS CoM error (mm); x (top) = failed")
         row[1].set_title(f"{sc}: test draws")
         row[1].grid(alpha=0.3)
     fig.tight_layout()

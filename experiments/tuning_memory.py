@@ -9,14 +9,22 @@ a FRESH subprocess, which reports
     hwm_after_compile_mb   peak after lowering + compiling (AOT, no execution)
     hwm_mb                 peak after one value_and_grad execution (the number to compare)
 
-from /proc/self/status (VmRSS, VmHWM). Setup: scenario 2, RISE Table I, saturation on,
+from /proc/self/status (VmRSS, VmHWM), and, because compiling alone can set a high-water
+mark the execution never reaches, the peak OF THE EXECUTION itself:
+
+    rss_before_run_mb      resident after compiling, inputs on the device
+    run_peak_mb            VmHWM after the run with the mark reset to the current RSS just
+                           before it (``echo 5 > /proc/self/clear_refs``, Linux >= 4.0)
+    run_increment_mb       run_peak_mb - rss_before_run_mb: what the gradient itself needs
+
+Setup: scenario 2, RISE Table I, saturation on,
 smooth sign (eps 0.05), float64, per-body uniform +-30 % draws, dt = 1 ms (15 000 steps).
 
     python -m experiments.tuning_memory --out results/memory --draws 4,8,16 --checkpoint-every 250
 
-writes memory.json (one record per configuration, plus a least-squares line
-hwm = a + b * draws over the measured points and its value at 64 draws, labelled as an
-extrapolation when 64 was not measured).
+writes memory.json (one record per configuration, plus least-squares lines
+peak = a + b * draws for hwm_mb and run_peak_mb over the measured points and their values
+at 64 draws, labelled as an extrapolation when 64 was not measured).
 """
 
 from __future__ import annotations
@@ -36,6 +44,15 @@ def _status_mb(field: str) -> float:
         if line.startswith(field + ":"):
             return int(line.split()[1]) / 1024.0  # kB -> MiB
     raise RuntimeError(f"{field} not in /proc/self/status")
+
+
+def _reset_peak() -> bool:
+    """Reset VmHWM to the current RSS (Linux >= 4.0); False where that is not allowed."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
 
 
 def measure(draws: int, duration: float, checkpoint_every: int) -> dict:
@@ -70,9 +87,12 @@ def measure(draws: int, duration: float, checkpoint_every: int) -> dict:
     compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
     hwm_compile = _status_mb("VmHWM")
+    rss_before = _status_mb("VmRSS")
+    reset = _reset_peak()
     t0 = time.perf_counter()
     loss, grad, info = jax.block_until_ready(compiled(*args))
     run_s = time.perf_counter() - t0
+    run_peak = _status_mb("VmHWM")
     return {
         "draws": draws,
         "duration_s": duration,
@@ -80,7 +100,10 @@ def measure(draws: int, duration: float, checkpoint_every: int) -> dict:
         "checkpoint_every": checkpoint_every,
         "rss_after_import_mb": rss_import,
         "hwm_after_compile_mb": hwm_compile,
-        "hwm_mb": _status_mb("VmHWM"),
+        "hwm_mb": max(hwm_compile, run_peak),
+        "rss_before_run_mb": rss_before,
+        "run_peak_mb": run_peak if reset else None,
+        "run_increment_mb": run_peak - rss_before if reset else None,
         "compile_s": compile_s,
         "run_s": run_s,
         "loss": float(loss),
@@ -95,15 +118,14 @@ def fit(records: list[dict], target: int) -> dict | None:
     if len({r["draws"] for r in records}) < 2:
         return None
     x = np.asarray([r["draws"] for r in records], float)
-    y = np.asarray([r["hwm_mb"] for r in records], float)
-    b, a = np.polyfit(x, y, 1)
     measured = target in set(int(v) for v in x)
-    return {
-        "intercept_mb": float(a),
-        "per_draw_mb": float(b),
-        f"at_{target}_draws_mb": float(a + b * target),
-        "kind": "measured point in the fit" if measured else f"EXTRAPOLATION from {sorted(set(int(v) for v in x))} draws",
-    }
+    out = {"kind": "measured point in the fit" if measured else f"EXTRAPOLATION from {sorted(set(int(v) for v in x))} draws"}
+    for key in ("hwm_mb", "run_peak_mb"):
+        if any(r.get(key) is None for r in records):
+            continue
+        b, a = np.polyfit(x, np.asarray([r[key] for r in records], float), 1)
+        out[key] = {"intercept_mb": float(a), "per_draw_mb": float(b), f"at_{target}_draws_mb": float(a + b * target)}
+    return out
 
 
 def main(argv=None) -> int:

@@ -261,3 +261,15 @@ def test_with_config_shares_compiled_functions(tuner):
     assert not np.allclose(np.asarray(reseeded.heldout[0].params.base_mass), np.asarray(tuner.heldout[0].params.base_mass))
     with pytest.raises(ValueError, match="method"):
         tuner.with_config(method="sgd")
+
+
+def test_memory_fit_labels_extrapolation():
+    from experiments.tuning_memory import fit
+
+    records = [{"draws": d, "hwm_mb": 1000.0 + 10.0 * d, "run_peak_mb": 900.0 + 12.0 * d} for d in (4, 8, 16)]
+    out = fit(records, 64)
+    assert out["kind"].startswith("EXTRAPOLATION")
+    assert out["hwm_mb"]["per_draw_mb"] == pytest.approx(10.0) and out["hwm_mb"]["at_64_draws_mb"] == pytest.approx(1640.0)
+    assert out["run_peak_mb"]["at_64_draws_mb"] == pytest.approx(900.0 + 12.0 * 64)
+    assert fit(records + [{"draws": 64, "hwm_mb": 1640.0, "run_peak_mb": 1668.0}], 64)["kind"] == "measured point in the fit"
+    assert fit(records[:1], 64) is None

@@ -75,7 +75,7 @@ def run_one(scenario_name: str, controller: str, args, out: Path) -> dict:
     problem.loss = replace(problem.loss, margin_weight=args.margin_weight)
     config = TuneConfig(
         method="adam", iterations=args.iterations, draws=args.draws, heldout_draws=args.heldout_draws,
-        eval_every=args.eval_every, lr=args.lr, eps=args.eps, seed=args.seed,
+        eval_every=args.eval_every, lr=args.lr, eps=args.eps, seed=args.seed, fresh_draws=not args.fixed_draws,
     )  # fmt: skip
     tuner = Tuner(problem, config, GainParametrization(controller, problem.initial_gains))
     test = tuner.with_config(seed=args.seed + TEST_SEED_OFFSET, heldout_draws=args.test_draws)
@@ -204,6 +204,7 @@ def main(argv=None) -> int:
     p.add_argument("--eval-every", type=int, default=4)
     p.add_argument("--lr", type=float, default=0.05)
     p.add_argument("--eps", type=float, default=0.05)
+    p.add_argument("--fixed-draws", action="store_true", help="one fixed training set instead of fresh draws")
     p.add_argument("--margin-weight", type=float, default=1.0, help="LossConfig.margin_weight (the same for every controller)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--checkpoint-every", type=int, default=500)

@@ -219,19 +219,30 @@ def run(args) -> int:
             rows.append(row)
             print(
                 f"{dtype_name:8s} batch {batch:5d}: open loop {row['open_loop_steps_per_s']:9.3g} steps/s "
-                f"({row['open_loop_ratio_to_mujoco']:.2f}x MuJoCo), closed loop {row['closed_loop_steps_per_s']:9.3g} "
+                f"({row['open_loop_ratio_to_mujoco']:.2f}x MuJoCo before), closed loop {row['closed_loop_steps_per_s']:9.3g} "
                 f"({row['closed_loop_ratio_to_mujoco']:.2f}x), compile {row['closed_loop_compile_s']:.1f} s",
                 flush=True,
             )
+    # The machine is shared: MuJoCo is timed again after our runs and the faster of the two
+    # is the reference, so a slow phase during its first timing cannot flatter our ratios.
+    mujoco_before, mujoco_after = mujoco_rate, mujoco_rk4_rate(model, nominal, 5 * args.steps)
+    mujoco_rate = max(mujoco_before, mujoco_after)
+    for row in rows:
+        row["open_loop_ratio_to_mujoco"] = row["open_loop_steps_per_s"] / mujoco_rate
+        row["closed_loop_ratio_to_mujoco"] = row["closed_loop_steps_per_s"] / mujoco_rate
     big = [r["closed_loop_steps_per_s"] for r in rows if r["dtype"] == "float32" and r["batch"] >= 256]
     result = {
         "closed_loop_ratio_to_mujoco": (max(big) / mujoco_rate) if big else None,
         "mujoco_rk4_steps_per_s": mujoco_rate,
+        "mujoco_rk4_steps_per_s_before_after": [mujoco_before, mujoco_after],
         "rows": rows,
         "steps": args.steps,
         "devices": [str(d) for d in jax.devices()],
     }
-    print(f"MuJoCo open-loop RK4 (1 thread): {mujoco_rate:.3g} steps/s")
+    print(
+        f"MuJoCo open-loop RK4 (1 thread): {mujoco_before:.3g} steps/s before, {mujoco_after:.3g} after our runs; "
+        f"ratios use {mujoco_rate:.3g}; closed_loop_ratio_to_mujoco = {result['closed_loop_ratio_to_mujoco']}"
+    )
     if not args.skip_extras:
         result["gradient"] = gradient_cost(model, nominal, args.grad_draws, args.grad_duration, jnp.float32)
         g = result["gradient"]

@@ -53,6 +53,13 @@ def test_parametrization_round_trip_bounds_freeze_and_theorem2():
         assert np.all(2 * np.asarray(g["Lambda_u2"]) > 1) and np.all(2 * np.asarray(g["Lambda_f2"]) > 1)
 
 
+def test_float32_z_gives_float32_gains():
+    """Float64 bounds must not promote a float32 tuning run (its rollout carry is float32)."""
+    param = GainParametrization("rise", default_gains("rise"), bounds={"K_fp": Bounds(50.0, 1000.0)}, enforce_theorem2=True)
+    gains = param.to_gains(param.initial_z.astype(jnp.float32))
+    assert {str(np.asarray(v).dtype) for name, v in gains.items() if name in param.names} == {"float32"}
+
+
 def test_batch_loss_gradient_matches_finite_differences(tuner):
     """d(mean loss)/dz, smooth sign, f64: central differences to 1e-4 relative on several entries."""
     z = tuner.param.initial_z

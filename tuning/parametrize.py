@@ -113,11 +113,14 @@ class GainParametrization:
             size = int(np.prod(shape)) if shape else 1
             piece = z[offset : offset + size]
             offset += size
-            b, lower = self.bounds[name], self._lower[name]
+            b = self.bounds[name]
+            # The bounds are float64 numpy arrays: cast them, or a float32 z would give
+            # float64 gains (with x64 on) and promote a float32 rollout.
+            lower = jnp.asarray(self._lower[name], piece.dtype)
             if b.upper is None:
                 g = lower + jnp.exp(piece)
             else:
-                a, c = np.log(lower), np.log(b.upper)
+                a, c = jnp.log(lower), jnp.log(jnp.asarray(b.upper, piece.dtype))
                 g = jnp.exp(a + (c - a) * jax_sigmoid(piece))
             gains[name] = g.reshape(shape)
         return gains

@@ -110,14 +110,19 @@ def test_chunk_split_and_key_type_do_not_change_results(problem, runner, mc6):
 
 
 def test_divergent_draws_fail_alone(problem, runner, mc6):
-    """Absurd errors in two draws of a chunk -- draw 3's link 1 x20 heavier, draw 1's base inertia
-    negated -- make them fail mid-run (status + step); draws 0 and 2 are bit-for-bit unchanged."""
+    """Absurd errors in two draws of a chunk -- draw 3's link 1 x20 heavier, draw 1's link 2 x10 --
+    make them fail mid-run (status + step); draws 0 and 2 are bit-for-bit unchanged. A
+    non-physical draw (base inertia negated: M not positive definite) fails at step 0 as NaN."""
     model, nominal, gains, scenario, settings = problem
     draws = _row(mc6.draws, slice(0, 4))
     link_mass, base_inertia = draws.params.link_mass.copy(), draws.params.base_inertia.copy()
     link_mass[3, 0] *= 20.0
+    link_mass[1, 1] *= 10.0
     base_inertia[1] *= -1.0
-    bad = draws._replace(params=draws.params._replace(link_mass=link_mass, base_inertia=base_inertia))
+    bad = draws._replace(params=draws.params._replace(link_mass=link_mass))
+    indefinite = draws._replace(params=draws.params._replace(base_inertia=base_inertia))
+    broken = jax.tree.map(np.asarray, runner(indefinite, nominal, gains, scenario.reference))
+    assert STATUS_NAMES[int(broken.status[1])] == "nan" and int(broken.failure_step[1]) == 0
     clean = jax.tree.map(np.asarray, runner(draws, nominal, gains, scenario.reference))
     mixed = jax.tree.map(np.asarray, runner(bad, nominal, gains, scenario.reference))
     _assert_trees_equal(clean, _row(mc6.metrics, slice(0, 4)))

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.tuning_comparison import build_problem
+from experiments.tuning_comparison import add_tuning_arguments, build_problem, log, prepare_output
 
 CONTROLLERS = ("rise", "dob", "asmc")
 TEST_SEED_OFFSET = 10_000  # the test set is the held-out stream of seed + this: disjoint from training and held-out
@@ -42,10 +42,6 @@ TABLE_FIELDS = (
     "initial_median_final_rms_mm", "tuned_median_final_rms_mm", "tuned_p95_final_rms_mm",
     "rollouts", "wall_s",
 )  # fmt: skip
-
-
-def log(msg):
-    print(msg, flush=True)
 
 
 def scenario_label(name: str) -> str:
@@ -195,30 +191,15 @@ def plot(summaries, png: Path) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", required=True)
-    p.add_argument("--duration", type=float, default=4.0)
-    p.add_argument("--draws", type=int, default=8)
-    p.add_argument("--iterations", type=int, default=20)
-    p.add_argument("--heldout-draws", type=int, default=16)
+    add_tuning_arguments(
+        p, duration=4.0, iterations=20, eval_every=4,
+        scenarios="2,experiments/scenarios/figure8_climb.toml", controllers=",".join(CONTROLLERS),
+    )  # fmt: skip
     p.add_argument("--test-draws", type=int, default=32)
-    p.add_argument("--eval-every", type=int, default=4)
-    p.add_argument("--lr", type=float, default=0.05)
-    p.add_argument("--eps", type=float, default=0.05)
     p.add_argument("--fixed-draws", action="store_true", help="one fixed training set instead of fresh draws")
     p.add_argument("--margin-weight", type=float, default=1.0, help="LossConfig.margin_weight (the same for every controller)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--checkpoint-every", type=int, default=500)
-    p.add_argument("--scenarios", default="2,experiments/scenarios/figure8_climb.toml")
-    p.add_argument("--controllers", default=",".join(CONTROLLERS))
-    p.add_argument("--cache-dir", default="results/tuning/.jax_cache", help="persistent XLA compile cache ('' off)")
     args = p.parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    import jax
-
-    if args.cache_dir:
-        jax.config.update("jax_compilation_cache_dir", args.cache_dir)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    out = prepare_output(args)
     (out / "args.json").write_text(json.dumps(vars(args), indent=2) + "\n")
     for sc in args.scenarios.split(","):
         for ctrl in args.controllers.split(","):

@@ -232,26 +232,25 @@ def eps_sweep(args, out: Path):
     return rows
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_tuning_arguments(p, duration: float, iterations: int, eval_every: int, scenarios: str, controllers: str):
+    """Options shared by the tuning experiments (this one and fair_comparison), with their defaults."""
     p.add_argument("--out", required=True)
-    p.add_argument("--duration", type=float, default=6.0)
+    p.add_argument("--duration", type=float, default=duration)
     p.add_argument("--draws", type=int, default=8)
-    p.add_argument("--iterations", type=int, default=30)
+    p.add_argument("--iterations", type=int, default=iterations)
     p.add_argument("--heldout-draws", type=int, default=16)
-    p.add_argument("--eval-every", type=int, default=3)
-    p.add_argument("--popsize", type=int, default=6)
+    p.add_argument("--eval-every", type=int, default=eval_every)
     p.add_argument("--lr", type=float, default=0.05)
     p.add_argument("--eps", type=float, default=0.05, help="smooth-sign width for Adam training")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--checkpoint-every", type=int, default=500)
-    p.add_argument("--scenarios", default="2,figure_eight")
-    p.add_argument("--controllers", default="rise")
-    p.add_argument("--methods", default="adam,cmaes,random")
-    p.add_argument("--eps-sweep", action="store_true", help="smooth-sign width sweep (first scenario/controller, Adam)")
-    p.add_argument("--sweep-iterations", type=int, default=9)
+    p.add_argument("--scenarios", default=scenarios)
+    p.add_argument("--controllers", default=controllers)
     p.add_argument("--cache-dir", default="results/tuning/.jax_cache", help="persistent XLA compile cache ('' off)")
-    args = p.parse_args(argv)
+
+
+def prepare_output(args) -> Path:
+    """Create --out and turn on the persistent compile cache (--cache-dir)."""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     import jax
@@ -259,6 +258,18 @@ def main(argv=None) -> int:
     if args.cache_dir:
         jax.config.update("jax_compilation_cache_dir", args.cache_dir)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_tuning_arguments(p, duration=6.0, iterations=30, eval_every=3, scenarios="2,figure_eight", controllers="rise")
+    p.add_argument("--popsize", type=int, default=6)
+    p.add_argument("--methods", default="adam,cmaes,random")
+    p.add_argument("--eps-sweep", action="store_true", help="smooth-sign width sweep (first scenario/controller, Adam)")
+    p.add_argument("--sweep-iterations", type=int, default=9)
+    args = p.parse_args(argv)
+    out = prepare_output(args)
     (out / f"args{'_eps' if args.eps_sweep else ''}.json").write_text(json.dumps(vars(args), indent=2) + "\n")
     if args.eps_sweep:
         eps_sweep(args, out / "eps_sweep")

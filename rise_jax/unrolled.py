@@ -25,14 +25,6 @@ def is_const(x) -> bool:
     return isinstance(x, numbers.Number)
 
 
-def add(a, b):
-    if is_const(a) and a == 0:
-        return b
-    if is_const(b) and b == 0:
-        return a
-    return a + b
-
-
 def sub(a, b):
     if is_const(b) and b == 0:
         return a
@@ -51,21 +43,6 @@ def mul(a, b):
             if x == -1:
                 return -y
     return a * b
-
-
-def total(values):
-    out = 0.0
-    for v in values:
-        out = add(out, v)
-    return out
-
-
-def dot(a, b):
-    return total(mul(x, y) for x, y in zip(a, b))
-
-
-def matvec(m, v):
-    return [dot(row, v) for row in m]
 
 
 def entries(x):
@@ -128,7 +105,7 @@ def lu_solve_no_pivot(a, b):
     rows = [list(row) for row in a]
     rhs = list(b)
     for j in range(m):
-        inv = 1.0 / rows[j][j] if not is_const(rows[j][j]) else 1.0 / float(rows[j][j])
+        inv = 1.0 / rows[j][j]
         for i in range(j + 1, m):
             factor = mul(rows[i][j], inv)
             if is_const(factor) and factor == 0:
@@ -141,5 +118,5 @@ def lu_solve_no_pivot(a, b):
         acc = rhs[i]
         for k in range(i + 1, m):
             acc = sub(acc, mul(rows[i][k], x[k]))
-        x[i] = mul(acc, 1.0 / rows[i][i] if not is_const(rows[i][i]) else 1.0 / float(rows[i][i]))
+        x[i] = mul(acc, 1.0 / rows[i][i])
     return x

@@ -8,11 +8,14 @@
 (b) ours: open-loop RK4 plant steps/s (vmap over the batch, lax.scan over steps);
 (c) ours: closed-loop RISE Monte Carlo steps/s = steps x draws / wall time (compile
     excluded, reported separately), per batch size and dtype;
+    (b) and (c) run on one JAX device and, where the batch divides, with the batch split
+    over one device per core (rise_jax.devices), as ``rise-jax montecarlo`` runs it;
 (d) ours: value_and_grad of the tuning batch loss (tuning.loss, smooth sign) against the
     same batch's forward evaluation, with XLA's temporary-buffer size of each program;
 (e) ours: one 15 s closed-loop rollout at batch 1 (wall time after compile, and compile).
 Prints a table with the ratios to (a) and writes JSON whose top-level
-``closed_loop_ratio_to_mujoco`` is the best closed-loop f32 rate at batch >= 256 over (a).
+``closed_loop_ratio_to_mujoco`` is the best closed-loop f32 rate at batch >= 256 over (a)
+(``closed_loop_ratio_to_mujoco_one_device``: the same on one device, a per-core figure).
 """
 
 from __future__ import annotations
@@ -140,7 +143,11 @@ def add_arguments(parser) -> None:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_arguments(parser)
-    return run(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    from rise_jax.devices import use_cpu_cores
+
+    use_cpu_cores()  # one JAX device per core; before any JAX work
+    return run(args)
 
 
 def run(args) -> int:
@@ -167,6 +174,7 @@ def run(args) -> int:
     import jax.numpy as jnp
 
     import rise_jax
+    from rise_jax.devices import host_core_count, shard_draws
     from rise_jax.dynamics import forward_dynamics
     from rise_jax.gains import default_gains
     from rise_jax.references import paper_scenario
@@ -175,6 +183,7 @@ def run(args) -> int:
 
     model, nominal = rise_jax.paper_model()
     dt = 1e-3
+    n_devices = jax.device_count()
     mujoco_rate = mujoco_rk4_rate(model, nominal, 5 * args.steps)
     rows = []
     for dtype_name in args.dtypes.split(","):
@@ -198,31 +207,39 @@ def run(args) -> int:
             return jax.lax.scan(step, jnp.concatenate([q0, jnp.zeros_like(q0)]), None, length=args.steps)[0]
 
         rollout = make_rollout(model, "rise", SimSettings(duration=args.steps * dt, record=False))
+        plant = jax.jit(jax.vmap(open_loop))
+        closed = jax.jit(jax.vmap(lambda p: rollout(p, nom, gains, scenario).metrics.tracking_cost))
         for batch in batches:
             factors = jnp.linspace(1.0, 1.3, batch, dtype=dtype)
             params = jax.vmap(lambda f: scale_params(nom, f))(factors)
             q0 = jnp.zeros((batch, model.n_dof), dtype)
-            plant = jax.jit(jax.vmap(open_loop))
-            c_open, t_open = _timed(plant, q0)
-            closed = jax.jit(jax.vmap(lambda p: rollout(p, nom, gains, scenario).metrics.tracking_cost))
-            c_closed, t_closed = _timed(closed, params)
-            row = {
-                "dtype": dtype_name,
-                "batch": batch,
-                "open_loop_steps_per_s": batch * args.steps / t_open,
-                "closed_loop_steps_per_s": batch * args.steps / t_closed,
-                "open_loop_compile_s": c_open - t_open,
-                "closed_loop_compile_s": c_closed - t_closed,
-            }
-            row["open_loop_ratio_to_mujoco"] = row["open_loop_steps_per_s"] / mujoco_rate
-            row["closed_loop_ratio_to_mujoco"] = row["closed_loop_steps_per_s"] / mujoco_rate
-            rows.append(row)
-            print(
-                f"{dtype_name:8s} batch {batch:5d}: open loop {row['open_loop_steps_per_s']:9.3g} steps/s "
-                f"({row['open_loop_ratio_to_mujoco']:.2f}x MuJoCo before), closed loop {row['closed_loop_steps_per_s']:9.3g} "
-                f"({row['closed_loop_ratio_to_mujoco']:.2f}x), compile {row['closed_loop_compile_s']:.1f} s",
-                flush=True,
-            )
+            # One device (as XLA:CPU runs a program: ~1 core), then the draw axis split over
+            # every device (one per core, rise_jax.devices) as the Monte Carlo runs it.
+            placements = [(1, q0, params)]
+            if n_devices > 1 and batch % n_devices == 0:
+                placements.append((n_devices, shard_draws(q0), shard_draws(params)))
+            for devices, q0_placed, params_placed in placements:
+                c_open, t_open = _timed(plant, q0_placed)
+                c_closed, t_closed = _timed(closed, params_placed)
+                row = {
+                    "dtype": dtype_name,
+                    "batch": batch,
+                    "devices": devices,
+                    "open_loop_steps_per_s": batch * args.steps / t_open,
+                    "closed_loop_steps_per_s": batch * args.steps / t_closed,
+                    "open_loop_compile_s": c_open - t_open,
+                    "closed_loop_compile_s": c_closed - t_closed,
+                }
+                row["open_loop_ratio_to_mujoco"] = row["open_loop_steps_per_s"] / mujoco_rate
+                row["closed_loop_ratio_to_mujoco"] = row["closed_loop_steps_per_s"] / mujoco_rate
+                rows.append(row)
+                print(
+                    f"{dtype_name:8s} batch {batch:5d} on {devices} device(s): open loop {row['open_loop_steps_per_s']:9.3g} "
+                    f"steps/s ({row['open_loop_ratio_to_mujoco']:.2f}x MuJoCo before), closed loop "
+                    f"{row['closed_loop_steps_per_s']:9.3g} ({row['closed_loop_ratio_to_mujoco']:.2f}x), "
+                    f"compile {row['closed_loop_compile_s']:.1f} s",
+                    flush=True,
+                )
     # The machine is shared: MuJoCo is timed again after our runs and the faster of the two
     # is the reference, so a slow phase during its first timing cannot flatter our ratios.
     mujoco_before, mujoco_after = mujoco_rate, mujoco_rk4_rate(model, nominal, 5 * args.steps)
@@ -230,9 +247,20 @@ def run(args) -> int:
     for row in rows:
         row["open_loop_ratio_to_mujoco"] = row["open_loop_steps_per_s"] / mujoco_rate
         row["closed_loop_ratio_to_mujoco"] = row["closed_loop_steps_per_s"] / mujoco_rate
-    big = [r["closed_loop_steps_per_s"] for r in rows if r["dtype"] == "float32" and r["batch"] >= 256]
+    def best_ratio(devices=None):
+        rates = [
+            r["closed_loop_steps_per_s"]
+            for r in rows
+            if r["dtype"] == "float32" and r["batch"] >= 256 and (devices is None or r["devices"] == devices)
+        ]
+        return max(rates) / mujoco_rate if rates else None
+
     result = {
-        "closed_loop_ratio_to_mujoco": (max(big) / mujoco_rate) if big else None,
+        "closed_loop_ratio_to_mujoco": best_ratio(),
+        # The same on one JAX device (about one core), for a per-core comparison with
+        # MuJoCo's single thread.
+        "closed_loop_ratio_to_mujoco_one_device": best_ratio(1),
+        "host_cores": host_core_count(),
         "mujoco_rk4_steps_per_s": mujoco_rate,
         "mujoco_rk4_steps_per_s_before_after": [mujoco_before, mujoco_after],
         "rows": rows,
@@ -241,7 +269,9 @@ def run(args) -> int:
     }
     print(
         f"MuJoCo open-loop RK4 (1 thread): {mujoco_before:.3g} steps/s before, {mujoco_after:.3g} after our runs; "
-        f"ratios use {mujoco_rate:.3g}; closed_loop_ratio_to_mujoco = {result['closed_loop_ratio_to_mujoco']}"
+        f"ratios use {mujoco_rate:.3g}; closed_loop_ratio_to_mujoco = {result['closed_loop_ratio_to_mujoco']} "
+        f"({n_devices} device(s) on {result['host_cores']} cores; on one device "
+        f"{result['closed_loop_ratio_to_mujoco_one_device']})"
     )
     if not args.skip_extras:
         result["gradient"] = gradient_cost(model, nominal, args.grad_draws, args.grad_duration, jnp.float32)

@@ -190,6 +190,9 @@ def plot(summaries, png: Path) -> None:
 
 
 def main(argv=None) -> int:
+    from rise_jax.devices import use_cpu_cores
+
+    use_cpu_cores()  # one JAX device per core; before any JAX work
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_tuning_arguments(
         p, duration=4.0, iterations=20, eval_every=4,

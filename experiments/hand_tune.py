@@ -32,6 +32,9 @@ def cost_of(metrics) -> np.ndarray:
 
 
 def main(argv=None) -> int:
+    from rise_jax.devices import use_cpu_cores
+
+    use_cpu_cores()  # one JAX device per core; before any JAX work
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--controller", choices=("rise", "dob", "asmc"), required=True)
     parser.add_argument("--init", default=None, help="initial gains file (default: shipped)")

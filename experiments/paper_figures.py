@@ -317,6 +317,9 @@ def write_tables(results, out: Path, settings, n_joints) -> str:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from rise_jax.devices import use_cpu_cores
+
+    use_cpu_cores()  # one JAX device per core; before any JAX work
     import jax
 
     jax.config.update("jax_enable_x64", True)

@@ -262,6 +262,9 @@ def prepare_output(args) -> Path:
 
 
 def main(argv=None) -> int:
+    from rise_jax.devices import use_cpu_cores
+
+    use_cpu_cores()  # one JAX device per core; before any JAX work
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_tuning_arguments(p, duration=6.0, iterations=30, eval_every=3, scenarios="2,figure_eight", controllers="rise")
     p.add_argument("--popsize", type=int, default=6)

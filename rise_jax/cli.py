@@ -71,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    from rise_jax.devices import use_cpu_cores
+
+    use_cpu_cores()  # one JAX device per core; before any JAX work
     try:
         if args.command == "simulate":
             return _simulate(args)

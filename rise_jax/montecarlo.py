@@ -41,17 +41,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from rise_jax.devices import AXIS, draw_mesh
 from rise_jax.references import Scenario
 from rise_jax.rollout import OK, Metrics, SimSettings, make_rollout
 from rise_jax.uncertainty import Draw, UncertaintySpec, make_sampler
 
-AXIS = "draws"
-
-
-def draw_mesh(devices=None) -> Mesh:
-    """A 1-D mesh with axis ``"draws"`` over ``devices`` (default: every global device)."""
-    devices = jax.devices() if devices is None else list(devices)
-    return Mesh(np.asarray(devices), (AXIS,))
 
 
 def padded_chunk(chunk: int, n_devices: int) -> int:

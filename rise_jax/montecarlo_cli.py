@@ -314,7 +314,11 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] != "montecarlo":
         argv = ["montecarlo"] + argv
-    return run(build_parser().parse_args(argv))
+    args = build_parser().parse_args(argv)
+    from rise_jax.devices import use_cpu_cores
+
+    use_cpu_cores()  # one JAX device per core; before any JAX work
+    return run(args)
 
 
 if __name__ == "__main__":

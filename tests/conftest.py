@@ -7,6 +7,11 @@ unless it casts explicitly (the float32 tests do).
 import jax
 
 jax.config.update("jax_enable_x64", True)
+# Initialise the backends now, with JAX's default single CPU device, so a test that calls
+# a CLI's main() in-process (which asks for one device per core, rise_jax.devices) cannot
+# change the device count for the tests after it. The sharded path is tested in a
+# subprocess with two devices (test_montecarlo).
+jax.devices()
 
 import os  # noqa: E402
 import tempfile  # noqa: E402

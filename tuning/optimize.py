@@ -26,6 +26,7 @@ import optax
 from rise_jax.gains import save_gains
 from rise_jax.rollout import OK, SimSettings
 from rise_jax.statistics import clopper_pearson
+from rise_jax.devices import shard_draws
 from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
 from tuning.loss import LossConfig, aggregate, make_batch_evaluation, make_batch_loss
 from tuning.parametrize import GainParametrization
@@ -165,7 +166,9 @@ def _draw_set(sampler, seed: int, stream: int, count: int):
     key = jax.random.fold_in(jax.random.key(seed), stream)
     draws = sampler(key, np.arange(count))
     keys = jax.random.split(jax.random.fold_in(key, 7), count)
-    return draws, keys
+    # Split over the devices (one per CPU core, rise_jax.devices): the jitted batch loss
+    # then runs its shards side by side; the mean over draws is the same either way.
+    return shard_draws((draws, keys))
 
 
 def _training_stream(config: TuneConfig, iteration: int) -> int:

@@ -1,0 +1,113 @@
+"""One JAX CPU device per core (rise_jax.devices): the switch, and that it changes no result."""
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from rise_jax.devices import ENV_OVERRIDE, draw_mesh, host_core_count, shard_draws, use_cpu_cores
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _python(code: str, env_changes: dict, tmp_path, timeout=600):
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", ENV_OVERRIDE)}
+    env.update(env_changes, JAX_PLATFORMS="cpu")
+    script = tmp_path / "script.py"
+    script.write_text(textwrap.dedent(code))
+    return subprocess.run(
+        [sys.executable, str(script)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout, check=False
+    )
+
+
+def test_too_late_changes_nothing():
+    """The test process's backends are up (conftest): the call must not raise or switch."""
+    before = jax.device_count()
+    assert use_cpu_cores(4) == 0
+    assert jax.device_count() == before
+
+
+def test_shard_draws_leaves_odd_batches_alone():
+    tree = {"a": np.zeros((3, 2)), "b": np.ones(3)}
+    assert shard_draws(tree) is tree  # one device, or 3 draws that a mesh of 2 cannot split
+    assert shard_draws({}) == {}
+
+
+@pytest.mark.parametrize(
+    "env, expected",
+    [
+        ({}, "cores"),
+        ({ENV_OVERRIDE: "3"}, 3),
+        ({"XLA_FLAGS": "--xla_force_host_platform_device_count=5"}, 5),  # the user's flag wins
+    ],
+)
+def test_device_count_in_a_fresh_process(tmp_path, env, expected):
+    proc = _python(
+        """
+        import jax
+        from rise_jax.devices import use_cpu_cores
+        use_cpu_cores()
+        print(jax.device_count())
+        """,
+        env,
+        tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    want = host_core_count() if expected == "cores" else expected
+    assert int(proc.stdout.split()[-1]) == want
+
+
+def test_bad_override_is_a_clear_error(tmp_path):
+    proc = _python("from rise_jax.devices import use_cpu_cores\nuse_cpu_cores()\n", {ENV_OVERRIDE: "two"}, tmp_path)
+    assert proc.returncode != 0 and f"${ENV_OVERRIDE} must be a positive integer" in proc.stderr
+
+
+@pytest.mark.parametrize("which", ["evaluate", pytest.param("gradient", marks=pytest.mark.slow)])
+def test_sharded_tuner_batch_equals_one_device(tmp_path, which):
+    """The tuner's 4 training draws split over 2 devices: same costs (and gradient) as on one."""
+    proc = _python(
+        f"""
+        import jax
+        jax.config.update("jax_enable_x64", True)
+        import numpy as np
+        import rise_jax
+        from rise_jax.gains import default_gains
+        from rise_jax.references import paper_scenario
+        from rise_jax.rollout import SimSettings
+        from tuning.optimize import Problem, TuneConfig, Tuner
+        from tuning.parametrize import GainParametrization
+
+        assert jax.device_count() == 2
+        model, nominal = rise_jax.paper_model()
+        gains = default_gains("rise")
+        problem = Problem(model=model, nominal=nominal, scenario=paper_scenario(2), controller="rise",
+                          initial_gains=gains, settings=SimSettings(duration=0.1, record=False))
+        tuner = Tuner(problem, TuneConfig(draws=4, heldout_draws=2), GainParametrization("rise", gains))
+        draws, keys = tuner.training_draws(0)
+        assert len(draws.params.base_mass.addressable_shards) == 2
+        if "{which}" == "gradient":
+            fn, first = tuner.train_fn(0), tuner.param.initial_z
+        else:
+            fn, first = tuner.evaluate_fn, gains
+        local_draws, local_keys = jax.device_put((draws, keys), jax.devices()[0])
+        sharded = fn(first, nominal, draws.params, problem.scenario, draws.disturbance, keys)
+        single = fn(first, nominal, local_draws.params, problem.scenario, local_draws.disturbance, local_keys)
+        for a, b in zip(jax.tree.leaves(sharded[:2]), jax.tree.leaves(single[:2])):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-10, atol=1e-14)
+        print("ok")
+        """,
+        {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
+        tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip().endswith("ok")
+
+
+def test_draw_mesh_spans_every_device():
+    mesh = draw_mesh()
+    assert mesh.devices.size == jax.device_count() and mesh.axis_names == ("draws",)

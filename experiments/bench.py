@@ -11,7 +11,8 @@
     (b) and (c) run on one JAX device and, where the batch divides, with the batch split
     over one device per core (rise_jax.devices), as ``rise-jax montecarlo`` runs it;
 (d) ours: value_and_grad of the tuning batch loss (tuning.loss, smooth sign) against the
-    same batch's forward evaluation, with XLA's temporary-buffer size of each program;
+    same batch's forward evaluation, with XLA's temporary-buffer size of each program, for
+    three checkpointing variants (``GRADIENT_VARIANTS``);
 (e) ours: one 15 s closed-loop rollout at batch 1 (wall time after compile, and compile).
 Prints a table with the ratios to (a) and writes JSON whose top-level
 ``closed_loop_ratio_to_mujoco`` is the best closed-loop f32 rate at batch >= 256 over (a)
@@ -63,8 +64,18 @@ def _timed(fn, *args, repeats: int = 3):
     return compile_s, best
 
 
+# (d)'s reverse-mode variants: what the rollout stores for the backward pass.
+GRADIENT_VARIANTS = {
+    "plain": {},  # every step's residuals
+    "chunks_500": {"checkpoint_every": 500},  # the tuner's default: one carry per 500 steps
+    "chunks_100_remat_step": {"checkpoint_every": 100, "remat_step": True},  # one carry per step
+}
+
+
 def gradient_cost(model, nominal, draws: int, duration: float, dtype) -> dict:
     """(d): value_and_grad of the tuning batch loss vs the forward batch evaluation."""
+    import dataclasses
+
     import jax
     import jax.numpy as jnp
 
@@ -84,30 +95,44 @@ def gradient_cost(model, nominal, draws: int, duration: float, dtype) -> dict:
     sampler = make_batch_sampler(nom, scenario.disturbance, UncertaintySpec())
     batch = sampler(jax.random.key(0), jnp.arange(draws))
     keys = jax.random.split(jax.random.key(1), draws)
-    loss = make_batch_loss(model, "rise", param, settings, LossConfig())
     forward = make_batch_evaluation(model, "rise", settings, LossConfig())
     z = param.initial_z.astype(dtype)
     grad_args = (z, nom, batch.params, scenario, batch.disturbance, keys)
     fwd_args = (param.to_gains(z), nom, batch.params, scenario, batch.disturbance, keys)
-    c_grad, t_grad = _timed(loss, *grad_args, repeats=2)
-    c_fwd, t_fwd = _timed(forward, *fwd_args, repeats=2)
 
     def temp_bytes(fn, args):
         analysis = fn.lower(*args).compile().memory_analysis()
         return None if analysis is None else int(analysis.temp_size_in_bytes)
 
-    return {
+    c_fwd, t_fwd = _timed(forward, *fwd_args, repeats=2)
+    result = {
         "draws": draws,
         "duration_s": duration,
         "dtype": str(jnp.dtype(dtype)),
         "forward_s": t_fwd,
-        "value_and_grad_s": t_grad,
-        "value_and_grad_over_forward": t_grad / t_fwd,
         "forward_compile_s": c_fwd - t_fwd,
-        "value_and_grad_compile_s": c_grad - t_grad,
         "forward_temp_bytes": temp_bytes(forward, fwd_args),
-        "value_and_grad_temp_bytes": temp_bytes(loss, grad_args),
+        "variants": {},
     }
+    for name, changes in GRADIENT_VARIANTS.items():
+        loss = make_batch_loss(model, "rise", param, dataclasses.replace(settings, **changes), LossConfig())
+        c_grad, t_grad = _timed(loss, *grad_args, repeats=2)
+        result["variants"][name] = {
+            "settings": changes,
+            "value_and_grad_s": t_grad,
+            "value_and_grad_over_forward": t_grad / t_fwd,
+            "value_and_grad_compile_s": c_grad - t_grad,
+            "value_and_grad_temp_bytes": temp_bytes(loss, grad_args),
+        }
+    # The forward pass is timed again at the end (the machine's speed drifts); the ratios
+    # use the faster of the two timings, so a slow phase cannot flatter them.
+    t_fwd = min(t_fwd, _timed(forward, *fwd_args, repeats=2)[1])
+    result["forward_s"] = t_fwd
+    for v in result["variants"].values():
+        v["value_and_grad_over_forward"] = v["value_and_grad_s"] / t_fwd
+    best = min(result["variants"].items(), key=lambda kv: kv[1]["value_and_grad_s"])
+    result["best_variant"], result["value_and_grad_over_forward"] = best[0], best[1]["value_and_grad_over_forward"]
+    return result
 
 
 def single_rollout(model, nominal, duration: float, dtype) -> dict:
@@ -276,12 +301,14 @@ def run(args) -> int:
     if not args.skip_extras:
         result["gradient"] = gradient_cost(model, nominal, args.grad_draws, args.grad_duration, jnp.float32)
         g = result["gradient"]
-        print(
-            f"value_and_grad, {g['draws']} draws x {g['duration_s']} s f32: {g['value_and_grad_s']:.2f} s vs forward "
-            f"{g['forward_s']:.2f} s = {g['value_and_grad_over_forward']:.2f}x; XLA temp buffers "
-            f"{(g['value_and_grad_temp_bytes'] or 0) / 2**20:.0f} MiB vs {(g['forward_temp_bytes'] or 0) / 2**20:.0f} MiB",
-            flush=True,
-        )
+        print(f"value_and_grad, {g['draws']} draws x {g['duration_s']} s f32, forward {g['forward_s']:.2f} s "
+              f"(XLA temp {(g['forward_temp_bytes'] or 0) / 2**20:.1f} MiB):", flush=True)  # fmt: skip
+        for name, v in g["variants"].items():
+            print(
+                f"  {name:24s} {v['value_and_grad_s']:.2f} s = {v['value_and_grad_over_forward']:.2f}x forward, "
+                f"XLA temp {(v['value_and_grad_temp_bytes'] or 0) / 2**20:.0f} MiB, compile {v['value_and_grad_compile_s']:.1f} s",
+                flush=True,
+            )
         result["single_rollout_15s"] = [single_rollout(model, nominal, 15.0, d) for d in (jnp.float32, jnp.float64)]
         for r in result["single_rollout_15s"]:
             print(f"one 15 s rollout, batch 1, {r['dtype']}: {r['wall_s']:.2f} s (compile {r['compile_s']:.1f} s)", flush=True)

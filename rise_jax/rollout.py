@@ -48,6 +48,12 @@ class SimSettings:
     # Reverse-mode memory: > 0 wraps every chunk of this many control steps in
     # jax.checkpoint, so the gradient stores one carry per chunk, not every step.
     checkpoint_every: int = 0
+    # True also wraps every control step in jax.checkpoint: the backward pass recomputes
+    # a step's intermediates from its carry instead of storing them. With 100-step chunks,
+    # 16 draws x 2 s f32: value_and_grad 5.8x forward with 1 MiB of XLA temp buffers,
+    # against 6.6x / 739 MiB unchunked and 6.7x / 185 MiB with 500-step chunks
+    # (experiments/bench.py (d)).
+    remat_step: bool = False
     # Safety margins of the ``safety_violation`` metric (a smooth, differentiable warning
     # that grows BEFORE a failure, so a tuner gets a gradient away from it; the failure
     # tests themselves are unchanged): thrust below ``thrust_margin`` x the nominal hover
@@ -294,6 +300,8 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
                 record = Trajectory(t, q, qd, u, com, com_d, log.q_f_desired, log.com_estimate)
             return (q_out, qd_out, cstate_out, status, fail_step, sums), record
 
+        if settings.remat_step:
+            body = jax.checkpoint(body)
         steps = jnp.arange(n_chunks * chunk, dtype=jnp.int32).reshape(n_chunks, chunk)
         if n_chunks == 1:
             final_carry, trajectory = jax.lax.scan(body, carry0, steps[0])

@@ -1,5 +1,7 @@
 """Closed loop (issue #3): tracking, robustness runs, failure reporting, gradients."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -162,6 +164,30 @@ def test_gradient_of_cost_matches_finite_differences(paper):
         analytic = float(grad[name] if index is None else grad[name][index])
         assert abs(analytic - fd) <= 1e-4 * max(abs(fd), 1e-12), (name, index, analytic, fd)
         assert analytic != 0.0
+
+
+def test_checkpointing_changes_memory_not_the_gradient(no_arm):
+    """jax.checkpoint over chunks of steps, and around every step as well: same gradient.
+
+    A multirotor without an arm (0 joints) keeps the three compiles short; the rollout's
+    checkpointing does not depend on the model.
+    """
+    model, nominal = no_arm
+    gains = default_gains("rise", model.n_joints)
+    true = scale_params(nominal, 1.2)
+    scenario = paper_scenario(2, model.n_joints)
+    base = SimSettings(duration=0.12, record=False, control=ControlSettings(sign="smooth", sign_eps=0.05))
+
+    def gradient(**changes):
+        rollout = make_rollout(model, "rise", dataclasses.replace(base, **changes))
+        return jax.jit(jax.grad(lambda g: rollout(true, nominal, g, scenario).metrics.tracking_cost))(gains)
+
+    plain = gradient()
+    for changes in ({"checkpoint_every": 50}, {"checkpoint_every": 50, "remat_step": True}):
+        other = gradient(**changes)  # 120 steps: chunks of 50, the last padded with no-op steps
+        for name in gains:
+            np.testing.assert_allclose(other[name], plain[name], rtol=1e-10, atol=1e-15, err_msg=f"{changes} {name}")
+    assert any(float(np.max(np.abs(v))) > 0 for v in plain.values())
 
 
 @pytest.mark.parametrize("controller", ["rise", "asmc"])

@@ -2,7 +2,7 @@
 
 import csv
 import json
-from dataclasses import replace
+from pathlib import Path
 from types import SimpleNamespace
 
 import jax.numpy as jnp
@@ -14,7 +14,7 @@ from rise_jax.gains import default_gains
 from rise_jax.references import paper_scenario
 from rise_jax.rollout import SimSettings
 from rise_jax.uncertainty import UncertaintySpec
-from tuning.loss import LossConfig, make_batch_loss
+from tuning.loss import LossConfig
 from tuning.optimize import Problem, RunFiles, TuneConfig, Tuner, run_tuning
 from tuning.parametrize import Bounds, GainParametrization
 
@@ -70,18 +70,6 @@ def test_batch_loss_gradient_matches_finite_differences(tuner):
         h = 1e-5
         fd = (value(z.at[i].add(h)) - value(z.at[i].add(-h))) / (2 * h)
         assert abs(float(grad[i]) - fd) <= 1e-4 * max(abs(fd), 1e-10), (i, float(grad[i]), fd)
-
-
-def test_checkpointed_gradient_equals_plain(problem, tuner):
-    """jax.checkpoint over 100-step chunks changes memory, not the gradient."""
-    z = tuner.param.initial_z
-    draws, keys = tuner.training_draws(0)
-    args = (z, problem.nominal, draws.params, problem.scenario, draws.disturbance, keys)
-    plain_settings = replace(tuner.train_settings(tuner.config.eps), checkpoint_every=0)
-    plain = make_batch_loss(problem.model, "rise", tuner.param, plain_settings, problem.loss)
-    _, g_ck, _ = tuner.loss_and_grad(z, 0)
-    _, g_plain, _ = plain(*args)
-    np.testing.assert_allclose(g_ck, g_plain, rtol=1e-10, atol=1e-14)
 
 
 def test_divergent_draw_does_not_poison_the_gradient(problem, tuner):
@@ -197,8 +185,10 @@ def test_tune_cli_writes_report(tmp_path, capsys):
     from rise_jax.cli import main
 
     out = tmp_path / "tune"
-    argv = ["tune", "--duration", "0.2", "--draws", "2", "--heldout-draws", "2", "--iterations", "2", "--eval-every", "1",
-            "--out", str(out)]  # fmt: skip
+    # The arm-less multirotor keeps the compiles short; the paper's arm is tuned in the
+    # tests above through the same Tuner.
+    argv = ["tune", "--model", str(Path(__file__).parent / "data" / "no_arm.toml"), "--duration", "0.2", "--draws", "2", "--heldout-draws", "2",
+            "--iterations", "2", "--eval-every", "1", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     report = json.loads((out / "report.json").read_text())
     for side in ("initial", "tuned"):

@@ -346,8 +346,9 @@ def _metrics(sums: _Sums, status, fail_step, n, period, n_steps) -> Metrics:
         *parts(rms),
         *parts(final),
         sums.max_abs_position,
-        sums.min_thrust,
-        sums.max_thrust,
+        # No live step (a failure at step 0): no thrust was applied, so NaN, not +-inf.
+        jnp.where(sums.count > 0, sums.min_thrust, jnp.nan),
+        jnp.where(sums.count > 0, sums.max_thrust, jnp.nan),
         cost,
         period * sums.squares,
         period * sums.effort,
@@ -366,8 +367,13 @@ def metrics_to_dict(metrics: Metrics) -> dict:
     """metrics.json schema (README, "Outputs"): plain floats and lists, units in the names."""
     import numpy as np
 
+    def number(v):
+        """A JSON number, or null where no value exists (NaN: e.g. thrust after a step-0 failure)."""
+        v = float(v)
+        return v if math.isfinite(v) else None
+
     def vec(x):
-        return [float(v) for v in np.asarray(x).ravel()]
+        return [number(v) for v in np.asarray(x).ravel()]
 
     return {
         "status": status_name(metrics.status),
@@ -381,7 +387,7 @@ def metrics_to_dict(metrics: Metrics) -> dict:
         "final_rms_attitude_error_rad": vec(metrics.final_rms_attitude_error),
         "final_rms_joint_error_rad": vec(metrics.final_rms_joint_error),
         "max_abs_position_error_m": vec(metrics.max_abs_position_error),
-        "min_thrust_N": float(metrics.min_thrust),
-        "max_thrust_N": float(metrics.max_thrust),
-        "tracking_cost": float(metrics.tracking_cost),
+        "min_thrust_N": number(metrics.min_thrust),
+        "max_thrust_N": number(metrics.max_thrust),
+        "tracking_cost": number(metrics.tracking_cost),
     }

@@ -28,7 +28,7 @@ from rise_jax.montecarlo import (
     summarize_result,
 )
 from rise_jax.references import Scenario, paper_scenario
-from rise_jax.rollout import OK, STATUS_NAMES, SimSettings, make_rollout
+from rise_jax.rollout import OK, STATUS_NAMES, SimSettings, make_rollout, metrics_to_dict
 from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
 
 # Shared with tests/test_montecarlo_cli.py (same compiled program -> persistent-cache hit).
@@ -123,6 +123,11 @@ def test_divergent_draws_fail_alone(problem, runner, mc6):
     indefinite = draws._replace(params=draws.params._replace(base_inertia=base_inertia))
     broken = jax.tree.map(np.asarray, runner(indefinite, nominal, gains, scenario.reference))
     assert STATUS_NAMES[int(broken.status[1])] == "nan" and int(broken.failure_step[1]) == 0
+    # No step was applied: thrust extremes are NaN (not +-inf), and null in metrics.json.
+    assert np.isnan(broken.min_thrust[1]) and np.isnan(broken.max_thrust[1])
+    as_json = metrics_to_dict(jax.tree.map(lambda x: x[1], broken))
+    assert as_json["min_thrust_N"] is None and as_json["max_thrust_N"] is None
+    json.dumps(as_json, allow_nan=False)  # strict JSON
     clean = jax.tree.map(np.asarray, runner(draws, nominal, gains, scenario.reference))
     mixed = jax.tree.map(np.asarray, runner(bad, nominal, gains, scenario.reference))
     _assert_trees_equal(clean, _row(mc6.metrics, slice(0, 4)))

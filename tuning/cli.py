@@ -53,7 +53,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--noise-q", type=float, default=0.0, help="measurement noise std on q")
     p.add_argument("--noise-qd", type=float, default=0.0, help="measurement noise std on qd")
     p.add_argument("--popsize", type=int, default=8, help="CMA-ES / random-search population")
-    p.add_argument("--checkpoint-every", type=int, default=500, help="control steps per jax.checkpoint chunk")
+    p.add_argument("--checkpoint-every", type=int, default=100,
+                   help="control steps per jax.checkpoint chunk (0: none); each step is rematerialised too")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--out", required=True)
     p.set_defaults(eps=0.05)

@@ -122,7 +122,12 @@ class Tuner:
 
     def train_settings(self, eps: float) -> SimSettings:
         s = self.problem.settings
-        return replace(s, record=False, control=replace(s.control, sign="smooth", sign_eps=eps))
+        # With chunked checkpointing on, also rematerialise every step in the backward pass:
+        # same gradient, ~1 MiB of XLA temp buffers instead of ~185 MiB and about 15 % faster
+        # (16 draws x 2 s, experiments/bench.py (d)).
+        return replace(
+            s, record=False, remat_step=s.checkpoint_every > 0, control=replace(s.control, sign="smooth", sign_eps=eps)
+        )
 
     def _draws(self, stream: int, count: int):
         return _draw_set(self.sampler, self.config.seed, stream, count)

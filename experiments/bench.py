@@ -1,6 +1,6 @@
 """Closed-loop throughput against MuJoCo, measured side by side in one process (issue #6).
 
-    python -m experiments.bench --out results/bench.json [--batches 1,64,256,1024] [--steps 1000]
+    python -m experiments.bench --out results/bench.json [--batches 1,64,256,1024,4096] [--steps 1000]
     rise-jax bench --out results/bench.json        (the same)
 
 (a) MuJoCo: open-loop RK4 steps/s of the same model (MJCF built from our model file),
@@ -157,7 +157,7 @@ def single_rollout(model, nominal, duration: float, dtype) -> dict:
 def add_arguments(parser) -> None:
     """The benchmark's options (shared by ``python -m experiments.bench`` and ``rise-jax bench``)."""
     parser.add_argument("--out", default="results/bench.json")
-    parser.add_argument("--batches", default="1,64,256,1024")
+    parser.add_argument("--batches", default="1,64,256,1024,4096")
     parser.add_argument("--steps", type=int, default=1000, help="control steps per measured rollout")
     parser.add_argument("--dtypes", default="float32,float64")
     parser.add_argument("--grad-draws", type=int, default=16, help="(d): draws of the gradient batch")
@@ -243,9 +243,10 @@ def run(args) -> int:
             placements = [(1, q0, params)]
             if n_devices > 1 and batch % n_devices == 0:
                 placements.append((n_devices, shard_draws(q0), shard_draws(params)))
+            repeats = 3 if batch * args.steps <= 1024 * 1000 else 1  # big batches: long enough to time once
             for devices, q0_placed, params_placed in placements:
-                c_open, t_open = _timed(plant, q0_placed)
-                c_closed, t_closed = _timed(closed, params_placed)
+                c_open, t_open = _timed(plant, q0_placed, repeats=repeats)
+                c_closed, t_closed = _timed(closed, params_placed, repeats=repeats)
                 row = {
                     "dtype": dtype_name,
                     "batch": batch,

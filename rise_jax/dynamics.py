@@ -153,8 +153,9 @@ def forward_dynamics(model, params, q, qd, u, delta=None):
     terms = dynamics_terms(model, params, q, qd)
     rhs = generalized_force(model, q, u, delta) - terms.coriolis - terms.gravity
     # Unrolled Cholesky (M is SPD): under vmap on CPU a LAPACK solve per instance costs
-    # ~3x more than the scalar elimination (experiments/profile_step.py).
-    return ur.to_array(ur.cholesky_solve(ur.entries(terms.mass_matrix), ur.entries(rhs)), q.dtype)
+    # ~3x more than the scalar elimination (experiments/profile_step.py). Its custom
+    # derivative reuses the factor: value_and_grad of the tuning loss ~17 % faster.
+    return ur.spd_solve(terms.mass_matrix, rhs)
 
 
 def energy(model, params, q, qd):

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numbers
 
+import jax
 import jax.numpy as jnp
 
 
@@ -66,7 +67,12 @@ def cholesky_solve(a, b):
 
     Not positive definite gives NaN (no exception inside jit); the rollout reports it.
     """
-    m = len(b)
+    return cholesky_substitute(cholesky_factor(a), b)
+
+
+def cholesky_factor(a):
+    """Lower-triangular L (list of rows, constant 0 above the diagonal) with a = L L^T."""
+    m = len(a)
     L = [[0.0] * m for _ in range(m)]
     for j in range(m):
         diag = a[j][j]
@@ -79,6 +85,12 @@ def cholesky_solve(a, b):
             for k in range(j):
                 off = sub(off, mul(L[i][k], L[j][k]))
             L[i][j] = mul(off, inv)
+    return L
+
+
+def cholesky_substitute(L, b):
+    """x with L L^T x = b: forward then backward substitution (linear in b)."""
+    m = len(b)
     y = [0.0] * m
     for i in range(m):
         acc = b[i]
@@ -120,3 +132,24 @@ def lu_solve_no_pivot(a, b):
             acc = sub(acc, mul(rows[i][k], x[k]))
         x[i] = mul(acc, 1.0 / rows[i][i])
     return x
+
+
+@jax.custom_jvp
+def spd_solve(a, b):
+    """x = a^{-1} b for one SPD array a (m, m) and b (m,) by unrolled Cholesky.
+
+    Its derivative is the textbook one, x' = a^{-1} (b' - a' x), solved with the same
+    factor: reverse mode then transposes two triangular substitutions instead of
+    differentiating through the factorisation's square roots and divisions.
+    """
+    return to_array(cholesky_solve(entries(a), entries(b)), b.dtype)
+
+
+@spd_solve.defjvp
+def _spd_solve_jvp(primals, tangents):
+    a, b = primals
+    da, db = tangents
+    L = cholesky_factor(entries(a))
+    x = to_array(cholesky_substitute(L, entries(b)), b.dtype)
+    rhs = db - da @ x
+    return x, to_array(cholesky_substitute(L, entries(rhs)), b.dtype)

@@ -47,7 +47,6 @@ from rise_jax.rollout import OK, Metrics, SimSettings, make_rollout
 from rise_jax.uncertainty import Draw, UncertaintySpec, make_sampler
 
 
-
 def padded_chunk(chunk: int, n_devices: int) -> int:
     """Draws per compiled chunk: ``chunk`` rounded up to a multiple of the device count."""
     if isinstance(chunk, bool) or int(chunk) != chunk or chunk < 1:

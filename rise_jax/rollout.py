@@ -50,9 +50,9 @@ class SimSettings:
     checkpoint_every: int = 0
     # True also wraps every control step in jax.checkpoint: the backward pass recomputes
     # a step's intermediates from its carry instead of storing them. With 100-step chunks,
-    # 16 draws x 2 s f32: value_and_grad 5.8x forward with 1 MiB of XLA temp buffers,
-    # against 6.6x / 739 MiB unchunked and 6.7x / 185 MiB with 500-step chunks
-    # (experiments/bench.py (d)).
+    # 16 draws x 2 s f32: value_and_grad 4.3x forward with 1 MiB of XLA temp buffers,
+    # against 4.7x / 696 MiB unchunked and 4.4x / 174 MiB with 500-step chunks
+    # (experiments/bench.py (d), one run).
     remat_step: bool = False
     # Safety margins of the ``safety_violation`` metric (a smooth, differentiable warning
     # that grows BEFORE a failure, so a tuner gets a gradient away from it; the failure

@@ -1,6 +1,7 @@
 """Closed loop (issue #3): tracking, robustness runs, failure reporting, gradients."""
 
 import dataclasses
+from importlib import resources
 
 import jax
 import jax.numpy as jnp
@@ -13,8 +14,6 @@ from rise_jax.gains import default_gains, load_gains
 from rise_jax.references import Sinusoids, paper_scenario, sinusoids
 from rise_jax.rollout import OK, SimSettings, initial_state, make_rollout
 from rise_jax.uncertainty import scale_params
-
-from importlib import resources
 
 
 def _stack(trees):

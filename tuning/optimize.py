@@ -23,10 +23,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from rise_jax.devices import shard_draws
 from rise_jax.gains import save_gains
 from rise_jax.rollout import OK, SimSettings
 from rise_jax.statistics import clopper_pearson
-from rise_jax.devices import shard_draws
 from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
 from tuning.loss import LossConfig, aggregate, make_batch_evaluation, make_batch_loss
 from tuning.parametrize import GainParametrization
@@ -123,8 +123,8 @@ class Tuner:
     def train_settings(self, eps: float) -> SimSettings:
         s = self.problem.settings
         # With chunked checkpointing on, also rematerialise every step in the backward pass:
-        # same gradient, ~1 MiB of XLA temp buffers instead of ~185 MiB and about 15 % faster
-        # (16 draws x 2 s, experiments/bench.py (d)).
+        # same gradient, 1 MiB of XLA temp buffers instead of 174 MiB (500-step chunks alone)
+        # and no slower (16 draws x 2 s, experiments/bench.py (d)).
         return replace(
             s, record=False, remat_step=s.checkpoint_every > 0, control=replace(s.control, sign="smooth", sign_eps=eps)
         )

@@ -67,8 +67,8 @@ def _timed(fn, *args, repeats: int = 3):
 # (d)'s reverse-mode variants: what the rollout stores for the backward pass.
 GRADIENT_VARIANTS = {
     "plain": {},  # every step's residuals
-    "chunks_500": {"checkpoint_every": 500},  # the tuner's default: one carry per 500 steps
-    "chunks_100_remat_step": {"checkpoint_every": 100, "remat_step": True},  # one carry per step
+    "chunks_500": {"checkpoint_every": 500},  # one carry per 500 steps (the tuner's old default)
+    "chunks_100_remat_step": {"checkpoint_every": 100, "remat_step": True},  # the tuner's default
 }
 
 
@@ -100,33 +100,37 @@ def gradient_cost(model, nominal, draws: int, duration: float, dtype) -> dict:
     grad_args = (z, nom, batch.params, scenario, batch.disturbance, keys)
     fwd_args = (param.to_gains(z), nom, batch.params, scenario, batch.disturbance, keys)
 
-    def temp_bytes(fn, args):
-        analysis = fn.lower(*args).compile().memory_analysis()
-        return None if analysis is None else int(analysis.temp_size_in_bytes)
+    def compiled(fn, args):
+        """(executable, compile seconds, XLA temp bytes): one compile serves timing and memory."""
+        start = time.perf_counter()
+        exe = fn.lower(*args).compile()
+        compile_s = time.perf_counter() - start
+        analysis = exe.memory_analysis()
+        return exe, compile_s, None if analysis is None else int(analysis.temp_size_in_bytes)
 
-    c_fwd, t_fwd = _timed(forward, *fwd_args, repeats=2)
+    forward_exe, c_fwd, fwd_temp = compiled(forward, fwd_args)
+    _, t_fwd = _timed(forward_exe, *fwd_args, repeats=2)
     result = {
         "draws": draws,
         "duration_s": duration,
         "dtype": str(jnp.dtype(dtype)),
-        "forward_s": t_fwd,
-        "forward_compile_s": c_fwd - t_fwd,
-        "forward_temp_bytes": temp_bytes(forward, fwd_args),
+        "forward_compile_s": c_fwd,
+        "forward_temp_bytes": fwd_temp,
         "variants": {},
     }
     for name, changes in GRADIENT_VARIANTS.items():
         loss = make_batch_loss(model, "rise", param, dataclasses.replace(settings, **changes), LossConfig())
-        c_grad, t_grad = _timed(loss, *grad_args, repeats=2)
+        loss_exe, c_grad, grad_temp = compiled(loss, grad_args)
+        _, t_grad = _timed(loss_exe, *grad_args, repeats=2)
         result["variants"][name] = {
             "settings": changes,
             "value_and_grad_s": t_grad,
-            "value_and_grad_over_forward": t_grad / t_fwd,
-            "value_and_grad_compile_s": c_grad - t_grad,
-            "value_and_grad_temp_bytes": temp_bytes(loss, grad_args),
+            "value_and_grad_compile_s": c_grad,
+            "value_and_grad_temp_bytes": grad_temp,
         }
     # The forward pass is timed again at the end (the machine's speed drifts); the ratios
     # use the faster of the two timings, so a slow phase cannot flatter them.
-    t_fwd = min(t_fwd, _timed(forward, *fwd_args, repeats=2)[1])
+    t_fwd = min(t_fwd, _timed(forward_exe, *fwd_args, repeats=2)[1])
     result["forward_s"] = t_fwd
     for v in result["variants"].values():
         v["value_and_grad_over_forward"] = v["value_and_grad_s"] / t_fwd

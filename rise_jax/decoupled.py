@@ -49,15 +49,10 @@ def decoupled_form(model, params, q, qd) -> DecoupledForm:
     n = model.n_joints
     dtype = q.dtype
     terms = dynamics_terms(model, params, q, qd)
-    jac = terms.jacobians
-    total_mass = jnp.sum(jac.mass)
-    # M_t = m_L I_3 (p is the base CoM), so M_tr = sum_i m_i J_v,i[:, 3:] and S = -M_tr / m_L.
-    M_tr = jnp.einsum("b,bkj->kj", jac.mass, jac.linear[:, :, 3:])
+    total_mass, M_tr = terms.total_mass, terms.M_tr
+    # M_t = m_L I_3 (p is the base CoM), so S = -M_t^{-1} M_tr = -M_tr / m_L.
     S = -M_tr / total_mass
-    M_rr = jnp.einsum("b,bki,bkj->ij", jac.mass, jac.linear[:, :, 3:], jac.linear[:, :, 3:]) + jnp.einsum(
-        "bki,bkl,blj->ij", jac.angular[:, :, 3:], jac.world_inertia, jac.angular[:, :, 3:]
-    )
-    M_r = M_rr - M_tr.T @ M_tr / total_mass
+    M_r = terms.M_rr - M_tr.T @ M_tr / total_mass
     bias = terms.coriolis
     # Lower block of S_tilde^T (M S_tilde' eta' + C q'): the S_tilde' part cancels exactly.
     Cr_rdot = S.T @ bias[:3] + bias[3:]
@@ -74,7 +69,7 @@ def decoupled_form(model, params, q, qd) -> DecoupledForm:
             [(S.T @ thrust_direction / vertical)[:, None], Q_tilde],
         ]
     )
-    com = jac.mass @ jac.com / total_mass
+    com = terms.com
     com_velocity = qd[:3] - S @ qd[3:]
     return DecoupledForm(
         total_mass=total_mass,

@@ -3,10 +3,12 @@
 q = [p; phi; theta] (6 + n): base CoM position (world), ZYX Euler angles, joint angles.
 u = [T; tau_phi; tau_theta] (4 + n): thrust along body z, body torque, joint torques.
 
-The mass matrix is assembled from geometric Jacobians of every link (no hand-typed
-formula for one arm); the Coriolis/centrifugal term comes from the same Jacobians and
-their time derivative (one forward-mode jvp), and is checked against autodiff of the
-Lagrangian, C qd = d/dt(M) qd - d/dq (1/2 qd^T M qd). Single-instance; batch with vmap.
+M, C qd and G are computed in composite-body form from the structure every body's Jacobian
+shares (:func:`dynamics_terms`); C qd uses the bias accelerations J' qd of an outward
+recursion over the chain (no Jacobian derivative is formed). The dense formula from the per-body geometric Jacobians
+(:func:`body_jacobians`, :func:`mass_matrix_from_jacobians`) and autodiff of the
+Lagrangian, C qd = d/dt(M) qd - d/dq (1/2 qd^T M qd), are kept as independent checks
+(tests, and MuJoCo). Single-instance; batch with vmap.
 """
 
 from __future__ import annotations
@@ -49,9 +51,7 @@ def body_jacobians(model, params, q) -> Jacobians:
     arm = frames.link_com[:, None, :] - frames.joint_origin[None, :, :]  # (i, j, 3)
     chain = jnp.tril(jnp.ones((n, n), dtype))  # joint j moves link i iff j <= i
     lin_theta = jnp.cross(frames.joint_axis[None, :, :], arm) * chain[:, :, None]  # (i, j, 3)
-    link_lin = jnp.concatenate(
-        [jnp.broadcast_to(eye3, (n, 3, 3)), lin_euler, jnp.swapaxes(lin_theta, 1, 2)], axis=2
-    )
+    link_lin = jnp.concatenate([jnp.broadcast_to(eye3, (n, 3, 3)), lin_euler, jnp.swapaxes(lin_theta, 1, 2)], axis=2)
     ang_theta = frames.joint_axis[None, :, :] * chain[:, :, None]  # (i, j, 3)
     link_ang = jnp.concatenate(
         [jnp.zeros((n, 3, 3), dtype), jnp.broadcast_to(euler_to_world, (n, 3, 3)), jnp.swapaxes(ang_theta, 1, 2)],
@@ -74,49 +74,143 @@ def body_jacobians(model, params, q) -> Jacobians:
 
 
 class DynamicsTerms(NamedTuple):
-    """M, C qd and G of eq. (1) at one state, from one Jacobian evaluation."""
+    """M, C qd and G of eq. (1) at one state, with the M blocks Proposition 1 needs."""
 
     mass_matrix: jnp.ndarray  # (6 + n, 6 + n)
     coriolis: jnp.ndarray  # (6 + n,), C(q, qd) qd
     gravity: jnp.ndarray  # (6 + n,), G(q)
-    jacobians: Jacobians
+    total_mass: jnp.ndarray  # () kg, m_L
+    com: jnp.ndarray  # (3,) m, system CoM p_c
+    M_tr: jnp.ndarray  # (3, 3 + n), M[:3, 3:] (M[:3, :3] = m_L I_3: p is the base CoM)
+    M_rr: jnp.ndarray  # (3 + n, 3 + n), M[3:, 3:]
 
 
-def _mass_matrix_from(jac: Jacobians):
+class _Motion(NamedTuple):
+    """Placement, velocity and velocity-product ("bias", qdd = 0) acceleration of every body."""
+
+    euler_to_world: jnp.ndarray  # (3, 3) E = R Q: omega_world = E phi_dot
+    lever: jnp.ndarray  # (n, 3) c_i - p
+    joint_lever: jnp.ndarray  # (n, n, 3) [i, j]: c_i - o_j
+    joint_axis: jnp.ndarray  # (n, 3) z_j, world frame
+    world_inertia: jnp.ndarray  # (n + 1, 3, 3) R_i I_i R_i^T, base first
+    angular_velocity: jnp.ndarray  # (n + 1, 3) omega_i, base first
+    link_bias: jnp.ndarray  # (n, 3) J_v,i' qd: CoM acceleration of link i at qdd = 0
+    angular_bias: jnp.ndarray  # (n + 1, 3) J_w,i' qd, base first
+
+
+def _motion(model, params, q, qd) -> _Motion:
+    """Forward kinematics, then the outward velocity / bias-acceleration recursion.
+
+    Vectors fixed in a body rotate with it (x' = w x x), so with o_0 = p, w_0 = E phi',
+    alpha_0 = R Q' phi' (R' Q phi' = w_0 x w_0 = 0) and a_o(0) = 0 (p is a coordinate):
+        w_i = w_(i-1) + z_i theta_i',  alpha_i = alpha_(i-1) + w_(i-1) x z_i theta_i',
+        a_o(i) = a_o(i-1) + alpha_(i-1) x r_i + w_(i-1) x (w_(i-1) x r_i),  r_i = o_i - o_(i-1),
+        a_ci = a_o(i) + alpha_i x s_i + w_i x (w_i x s_i),  s_i = c_i - o_i.
+    Equal to a jvp of the body velocities along qd (tested through C qd), with no
+    derivative of any rotation matrix.
+    """
+    frames = link_frames(model, params, q)
+    rotation = frames.base_rotation
+    Q, Q_dot = jax.jvp(euler_rate_matrix, (q[3:6],), (qd[3:6],))
+    E = rotation @ Q
+    omega, alpha = E @ qd[3:6], rotation @ (Q_dot @ qd[3:6])
+    origin, a_origin = q[:3], jnp.zeros(3, q.dtype)
+    omegas, alphas, link_bias = [omega], [alpha], []
+    for i in range(model.n_joints):
+        r = frames.joint_origin[i] - origin
+        a_origin = a_origin + jnp.cross(alpha, r) + jnp.cross(omega, jnp.cross(omega, r))
+        origin = frames.joint_origin[i]
+        joint_rate = frames.joint_axis[i] * qd[6 + i]
+        alpha = alpha + jnp.cross(omega, joint_rate)
+        omega = omega + joint_rate
+        s = frames.link_com[i] - origin
+        link_bias.append(a_origin + jnp.cross(alpha, s) + jnp.cross(omega, jnp.cross(omega, s)))
+        omegas.append(omega)
+        alphas.append(alpha)
+    world_inertia = jnp.concatenate(
+        [
+            (rotation @ params.base_inertia @ rotation.T)[None],
+            frames.link_rotation @ params.link_inertia @ jnp.swapaxes(frames.link_rotation, 1, 2),
+        ]
+    )
+    return _Motion(
+        euler_to_world=E,
+        lever=frames.link_com - q[:3],
+        joint_lever=frames.link_com[:, None, :] - frames.joint_origin[None, :, :],
+        joint_axis=frames.joint_axis,
+        world_inertia=world_inertia,
+        angular_velocity=jnp.stack(omegas),
+        link_bias=jnp.stack(link_bias) if link_bias else jnp.zeros((0, 3), q.dtype),
+        angular_bias=jnp.stack(alphas),
+    )
+
+
+def dynamics_terms(model, params, q, qd) -> DynamicsTerms:
+    """M, C qd, G of eq. (1) in composite-body form (Kane's equations, block by block).
+
+    Every body's Jacobians have a fixed structure, J_v,0 = [I 0 0], J_w,0 = [0 E 0] for
+    the base and J_v,i = [I, -[l_i]x E, L_i], J_w,i = [0, E, Z_i] for link i (l_i = c_i - p,
+    L_i[:, j] = z_j x (c_i - o_j) and Z_i[:, j] = z_j for j <= i), so
+        M = [[m_L I, -[h]x E, sum m_i L_i], [., E^T W E, E^T K], [., ., sum m_i L_i^T L_i + Z_i^T I_i Z_i]]
+    with h = sum m_i l_i, W the composite inertia about p and K = sum m_i l_i x L_i + I_i Z_i.
+    C qd + G = sum_i J_v,i^T m_i (a_i + g b3) + J_w,i^T (I_i alpha_i + w_i x I_i w_i), where
+    a_i, alpha_i are the bias accelerations (J' qd, from an outward recursion). Tested
+    against the dense Jacobian formula (:func:`mass_matrix_from_jacobians`), autodiff of the
+    Lagrangian and MuJoCo; about 2x fewer FLOPs than the dense products.
+    """
+    n = model.n_joints
+    dtype = q.dtype
+    motion = _motion(model, params, q, qd)
+    m = params.link_mass
+    total_mass = params.base_mass + jnp.sum(m)
+    E = motion.euler_to_world
+    chain = jnp.tril(jnp.ones((n, n), dtype))[:, :, None]  # joint j moves link i iff j <= i
+    L = jnp.cross(motion.joint_axis[None, :, :], motion.joint_lever) * chain  # (i, j, 3)
+    Z = motion.joint_axis[None, :, :] * chain  # (i, j, 3)
+    lever, link_inertia = motion.lever, motion.world_inertia[1:]
+
+    h = m @ lever  # (3,) = m_L (p_c - p)
+    lever_sq = jnp.einsum("i,ik,il->kl", m, lever, lever)
+    W = jnp.sum(motion.world_inertia, axis=0) + jnp.trace(lever_sq) * jnp.eye(3, dtype=dtype) - lever_sq
+    K = jnp.einsum("i,ijk->kj", m, jnp.cross(lever[:, None, :], L)) + jnp.einsum("ikl,ijl->kj", link_inertia, Z)
+    M_p_theta = jnp.einsum("i,ijk->kj", m, L)
+    M_theta = jnp.einsum("i,ijk,ilk->jl", m, L, L) + jnp.einsum("ijk,ikl,iml->jm", Z, link_inertia, Z)
+    M_tr = jnp.concatenate([-skew(h) @ E, M_p_theta], axis=1)
+    M_rr = jnp.block([[E.T @ W @ E, E.T @ K], [K.T @ E, M_theta]])
+    M_tt = total_mass * jnp.eye(3, dtype=dtype)
+    M = jnp.block([[M_tt, M_tr], [M_tr.T, M_rr]])
+
+    def generalised(link_force, torque, base_force):
+        """sum_i J_v,i^T F_i + J_w,i^T tau_i (+ the base's J_v,0^T F_0) in q coordinates."""
+        moment = jnp.sum(jnp.cross(lever, link_force), axis=0) + jnp.sum(torque, axis=0)
+        joints = jnp.einsum("ijk,ik->j", L, link_force) + jnp.einsum("ijk,ik->j", Z, torque[1:])
+        return jnp.concatenate([base_force + jnp.sum(link_force, axis=0), E.T @ moment, joints])
+
+    I_w, omega = motion.world_inertia, motion.angular_velocity
+    spin = jnp.einsum("ikl,il->ik", I_w, omega)
+    torque = jnp.einsum("ikl,il->ik", I_w, motion.angular_bias) + jnp.cross(omega, spin)
+    coriolis = generalised(m[:, None] * motion.link_bias, torque, jnp.zeros(3, dtype))
+    up = jnp.array([0.0, 0.0, model.gravity], dtype)
+    gravity = generalised(m[:, None] * up, jnp.zeros_like(torque), params.base_mass * up)
+    com = q[:3] + h / total_mass
+    return DynamicsTerms(M, coriolis, gravity, total_mass, com, M_tr, M_rr)
+
+
+def mass_matrix_from_jacobians(jac: Jacobians):
+    """M = sum_i m_i J_v,i^T J_v,i + J_w,i^T I_i J_w,i, the dense formula (an independent check)."""
     translational = jnp.einsum("b,bki,bkj->ij", jac.mass, jac.linear, jac.linear)
     rotational = jnp.einsum("bki,bkl,blj->ij", jac.angular, jac.world_inertia, jac.angular)
     return translational + rotational
 
 
-def dynamics_terms(model, params, q, qd) -> DynamicsTerms:
-    """M, C qd, G from the body Jacobians and their time derivative (Kane / projected Newton-Euler).
-
-    With v_i = J_v,i qd, w_i = J_w,i qd and I_i = R_i I_i R_i^T (world frame),
-        C qd = sum_i m_i J_v,i^T (J_v,i' qd) + J_w,i^T (I_i J_w,i' qd + w_i x I_i w_i),
-    which is the Euler-Lagrange C qd of the kinetic energy 1/2 qd^T M qd (the tests check
-    it against autodiff of that Lagrangian and against MuJoCo). J' qd is one forward-mode
-    jvp of the Jacobians along qd -- far cheaper than differentiating M itself.
-    """
-    jac, jac_dot = jax.jvp(lambda x: body_jacobians(model, params, x), (q,), (qd,))
-    lin_bias = jac_dot.linear @ qd  # (b, 3): J_v' qd
-    ang_bias = jac_dot.angular @ qd  # (b, 3): J_w' qd
-    omega = jac.angular @ qd  # (b, 3)
-    spin = jnp.einsum("bkl,bl->bk", jac.world_inertia, omega)
-    moment = jnp.einsum("bkl,bl->bk", jac.world_inertia, ang_bias) + jnp.cross(omega, spin)
-    coriolis = jnp.einsum("b,bkj,bk->j", jac.mass, jac.linear, lin_bias) + jnp.einsum("bkj,bk->j", jac.angular, moment)
-    gravity = model.gravity * jnp.einsum("b,bj->j", jac.mass, jac.linear[:, 2, :])
-    return DynamicsTerms(_mass_matrix_from(jac), coriolis, gravity, jac)
-
-
 def mass_matrix(model, params, q):
     """M(q) of eq. (1), (6 + n, 6 + n), symmetric positive definite."""
-    return _mass_matrix_from(body_jacobians(model, params, q))
+    return dynamics_terms(model, params, q, jnp.zeros_like(q)).mass_matrix
 
 
 def gravity_vector(model, params, q):
     """G(q) = dV/dq with V = g sum_i m_i z_ci, (6 + n,)."""
-    jac = body_jacobians(model, params, q)
-    return model.gravity * jnp.einsum("b,bj->j", jac.mass, jac.linear[:, 2, :])
+    return dynamics_terms(model, params, q, jnp.zeros_like(q)).gravity
 
 
 def coriolis_term(model, params, q, qd):
@@ -125,9 +219,10 @@ def coriolis_term(model, params, q, qd):
 
 
 def coriolis_term_lagrangian(model, params, q, qd):
-    """C qd = d/dt(M) qd - d/dq(1/2 qd^T M(q) qd) by autodiff of M: an independent check."""
-    _, mdot_qd = jax.jvp(lambda x: mass_matrix(model, params, x) @ qd, (q,), (qd,))
-    dkinetic_dq = jax.grad(lambda x: 0.5 * qd @ mass_matrix(model, params, x) @ qd)(q)
+    """C qd = d/dt(M) qd - d/dq(1/2 qd^T M qd) by autodiff of the dense M: an independent check."""
+    dense_m = lambda x: mass_matrix_from_jacobians(body_jacobians(model, params, x))  # noqa: E731
+    _, mdot_qd = jax.jvp(lambda x: dense_m(x) @ qd, (q,), (qd,))
+    dkinetic_dq = jax.grad(lambda x: 0.5 * qd @ dense_m(x) @ qd)(q)
     return mdot_qd - dkinetic_dq
 
 
@@ -143,23 +238,36 @@ def input_matrix(model, q):
 
 
 def generalized_force(model, q, u, delta=None):
-    """B(q) u + Delta, the right-hand side of eq. (1), (6 + n,)."""
-    force = input_matrix(model, q) @ u
+    """B(q) u + Delta, the right-hand side of eq. (1), (6 + n,).
+
+    Block by block, [R b3 T; Q^T tau_phi; tau_theta], rather than the dense (6 + n) x (4 + n)
+    product with :func:`input_matrix` (which the tests check it against).
+    """
+    thrust_dir = euler_zyx_matrix(q[3:6])[:, 2]
+    force = jnp.concatenate([thrust_dir * u[0], euler_rate_matrix(q[3:6]).T @ u[1:4], u[4:]])
     return force if delta is None else force + delta
 
 
 def forward_dynamics(model, params, q, qd, u, delta=None):
-    """qdd from eq. (1): solve M qdd = B u + Delta - C qd - G."""
+    """qdd from eq. (1): solve M qdd = B u + Delta - C qd - G.
+
+    M[:3, :3] = m_L I_3, so the translation is eliminated exactly (the Schur complement is
+    Proposition 1's M_r~): only the (3 + n) x (3 + n) SPD block is factorised.
+    """
     terms = dynamics_terms(model, params, q, qd)
     rhs = generalized_force(model, q, u, delta) - terms.coriolis - terms.gravity
-    # Unrolled Cholesky (M is SPD): under vmap on CPU a LAPACK solve per instance costs
+    f_t, f_r = rhs[:3], rhs[3:]
+    m_L, M_tr = terms.total_mass, terms.M_tr
+    M_r = terms.M_rr - M_tr.T @ M_tr / m_L
+    # Unrolled Cholesky (M_r~ is SPD): under vmap on CPU a LAPACK solve per instance costs
     # ~3x more than the scalar elimination (experiments/profile_step.py). Its custom
     # derivative reuses the factor: value_and_grad of the tuning loss ~17 % faster.
-    return ur.spd_solve(terms.mass_matrix, rhs)
+    r_dd = ur.spd_solve(M_r, f_r - M_tr.T @ f_t / m_L)
+    return jnp.concatenate([(f_t - M_tr @ r_dd) / m_L, r_dd])
 
 
 def energy(model, params, q, qd):
     """Kinetic plus potential energy, J (used to check integration and the EoM)."""
     jac = body_jacobians(model, params, q)
-    kinetic = 0.5 * qd @ mass_matrix(model, params, q) @ qd
+    kinetic = 0.5 * qd @ mass_matrix_from_jacobians(jac) @ qd
     return kinetic + model.gravity * jnp.sum(jac.mass * jac.com[:, 2])

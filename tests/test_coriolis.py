@@ -1,11 +1,18 @@
-"""C qd from the Jacobians' time derivative equals autodiff of the Lagrangian (f64)."""
+"""The composite-body M, C qd and G equal the dense Jacobian formulas and autodiff of the Lagrangian (f64)."""
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.dynamics import coriolis_term, coriolis_term_lagrangian, dynamics_terms, gravity_vector, mass_matrix
+from rise_jax.dynamics import (
+    body_jacobians,
+    coriolis_term,
+    coriolis_term_lagrangian,
+    dynamics_terms,
+    mass_matrix,
+    mass_matrix_from_jacobians,
+)
 
 
 @pytest.mark.parametrize("path", [None, "tests/data/arm3_mixed.toml", "tests/data/no_arm.toml"])
@@ -18,5 +25,16 @@ def test_kane_coriolis_equals_lagrangian_autodiff(path):
         fast, reference = coriolis_term(model, params, q, qd), coriolis_term_lagrangian(model, params, q, qd)
         np.testing.assert_allclose(fast, reference, rtol=1e-10, atol=1e-10 * float(jnp.max(jnp.abs(reference))))
         terms = dynamics_terms(model, params, q, qd)
-        np.testing.assert_allclose(terms.mass_matrix, mass_matrix(model, params, q), rtol=1e-13, atol=1e-15)
-        np.testing.assert_allclose(terms.gravity, gravity_vector(model, params, q), rtol=1e-13, atol=1e-15)
+        jac = body_jacobians(model, params, q)
+        dense = mass_matrix_from_jacobians(jac)
+        np.testing.assert_allclose(terms.mass_matrix, dense, rtol=1e-13, atol=1e-14 * float(jnp.max(jnp.abs(dense))))
+        np.testing.assert_allclose(
+            mass_matrix(model, params, q), dense, rtol=1e-13, atol=1e-14 * float(jnp.max(jnp.abs(dense)))
+        )
+        dense_gravity = model.gravity * jnp.einsum("b,bj->j", jac.mass, jac.linear[:, 2, :])
+        np.testing.assert_allclose(
+            terms.gravity, dense_gravity, rtol=1e-13, atol=1e-13 * float(jnp.max(jnp.abs(dense_gravity)))
+        )
+        np.testing.assert_allclose(terms.M_tr, dense[:3, 3:], rtol=1e-13, atol=1e-14 * float(jnp.max(jnp.abs(dense))))
+        np.testing.assert_allclose(terms.M_rr, dense[3:, 3:], rtol=1e-13, atol=1e-14 * float(jnp.max(jnp.abs(dense))))
+        np.testing.assert_allclose(dense[:3, :3], terms.total_mass * np.eye(3), rtol=1e-14)

@@ -248,7 +248,7 @@ _SHARDED_SCRIPT = textwrap.dedent(
 
 
 def test_sharded_equals_unsharded(tmp_path, mc6):
-    """2 CPU devices (subprocess, XLA_FLAGS): same draws and results, draw by draw."""
+    """2 CPU devices (subprocess, XLA_FLAGS): same draws, same statuses and results to f64 rounding."""
     script = tmp_path / "sharded.py"
     script.write_text(_SHARDED_SCRIPT.format(duration=DURATION, seed=SEED, n=N_DRAWS))
     out = tmp_path / "sharded.npz"
@@ -268,4 +268,8 @@ def test_sharded_equals_unsharded(tmp_path, mc6):
     for name in mc6.draws.params._fields:
         np.testing.assert_array_equal(sharded[f"p_{name}"], getattr(mc6.draws.params, name))
     for name in mc6.metrics._fields:
-        np.testing.assert_array_equal(sharded[f"m_{name}"], getattr(mc6.metrics, name), err_msg=name)
+        ours, reference = sharded[f"m_{name}"], np.asarray(getattr(mc6.metrics, name))
+        if np.issubdtype(reference.dtype, np.integer):  # status, failure step: exactly the same
+            np.testing.assert_array_equal(ours, reference, err_msg=name)
+        else:  # another per-device batch compiles to another program: f64 rounding only
+            np.testing.assert_allclose(ours, reference, rtol=1e-12, atol=1e-15, err_msg=name)

@@ -45,7 +45,7 @@ class DecoupledForm(NamedTuple):
 
 
 def decoupled_form(model, params, q, qd) -> DecoupledForm:
-    """All eq. (3)-(5) quantities from one evaluation of the body Jacobians and C qd."""
+    """All eq. (3)-(5) quantities from one evaluation of :func:`dynamics_terms` (M blocks, C qd)."""
     n = model.n_joints
     dtype = q.dtype
     terms = dynamics_terms(model, params, q, qd)

@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
 
 def rot_x(a):
@@ -34,8 +35,37 @@ def rot_z(a):
 
 
 def euler_zyx_matrix(phi):
-    """R = Rz(phi[2]) Ry(phi[1]) Rx(phi[0]); phi: (3,) rad -> (3, 3)."""
-    return rot_z(phi[2]) @ rot_y(phi[1]) @ rot_x(phi[0])
+    """R = Rz(phi[2]) Ry(phi[1]) Rx(phi[0]); phi: (3,) rad -> (3, 3).
+
+    Written out entry by entry (elementwise code XLA fuses) rather than as two 3x3 products,
+    which under vmap are two batched dot kernels each (and twice that in reverse mode).
+    """
+    sr, cr = jnp.sin(phi[0]), jnp.cos(phi[0])
+    sp, cp = jnp.sin(phi[1]), jnp.cos(phi[1])
+    sy, cy = jnp.sin(phi[2]), jnp.cos(phi[2])
+    return jnp.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def times_constant(a, c):
+    """a @ c for a constant c (NumPy, known while tracing), as a sum of scaled columns of a.
+
+    Zero entries of c are skipped and the rest is elementwise code that XLA fuses with its
+    neighbours, instead of one batched dot kernel per product under vmap: the joint
+    placements and axes of a model file are constants, mostly 0 and 1.
+    """
+    c = np.asarray(c)
+    columns = c[:, None] if c.ndim == 1 else c
+    out = []
+    for j in range(columns.shape[1]):
+        terms = [a[:, k] if columns[k, j] == 1 else a[:, k] * float(columns[k, j]) for k in range(columns.shape[0]) if columns[k, j] != 0]
+        out.append(sum(terms[1:], terms[0]) if terms else jnp.zeros(a.shape[0], a.dtype))
+    return out[0] if c.ndim == 1 else jnp.stack(out, axis=1)
 
 
 def euler_rate_matrix(phi):
@@ -83,12 +113,14 @@ def link_frames(model, params, q) -> LinkFrames:
     origin = p
     origins, axes, rotations, coms = [], [], [], []
     for i in range(model.n_joints):
-        origin = origin + rotation @ jnp.asarray(model.origin_xyz[i], dtype=q.dtype)
-        fixed = rotation @ jnp.asarray(model.origin_rotation[i], dtype=q.dtype)
-        axis_local = jnp.asarray(model.axis[i], dtype=q.dtype)
-        rotation = fixed @ axis_angle_matrix(axis_local, theta[i])
+        origin = origin + times_constant(rotation, model.origin_xyz[i])
+        fixed = times_constant(rotation, model.origin_rotation[i])
+        # Rodrigues with a constant axis: fixed @ (I + sin K + (1 - cos) K^2).
+        k = np.cross(np.asarray(model.axis[i], np.float64), -np.eye(3))  # skew(axis), constant
+        angle = theta[i]
+        rotation = fixed + jnp.sin(angle) * times_constant(fixed, k) + (1.0 - jnp.cos(angle)) * times_constant(fixed, k @ k)
         origins.append(origin)
-        axes.append(fixed @ axis_local)
+        axes.append(times_constant(fixed, model.axis[i]))
         rotations.append(rotation)
         coms.append(origin + rotation @ params.link_com[i])
     if model.n_joints == 0:

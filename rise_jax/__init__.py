@@ -2,7 +2,7 @@
 
 Public API (see README, "Public API"):
   model      -- paper_model, load_model, ArmModel, PhysicalParams
-  dynamics   -- forward_dynamics, mass_matrix, coriolis_term, gravity_vector, input_matrix
+  dynamics   -- forward_dynamics, inverse_dynamics, mass_matrix, coriolis_term, gravity_vector, input_matrix
   decoupled  -- decoupled_form (eq. (3)-(5)), decoupled_accelerations, split_disturbance
 """
 
@@ -13,6 +13,7 @@ from rise_jax.dynamics import (
     forward_dynamics,
     gravity_vector,
     input_matrix,
+    inverse_dynamics,
     mass_matrix,
 )
 from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix, system_com
@@ -31,6 +32,7 @@ __all__ = [
     "forward_dynamics",
     "gravity_vector",
     "input_matrix",
+    "inverse_dynamics",
     "load_model",
     "mass_matrix",
     "paper_model",

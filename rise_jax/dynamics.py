@@ -8,11 +8,14 @@ shares (:func:`dynamics_terms`); C qd uses the bias accelerations J' qd of an ou
 recursion over the chain (no Jacobian derivative is formed). The dense formula from the per-body geometric Jacobians
 (:func:`body_jacobians`, :func:`mass_matrix_from_jacobians`) and autodiff of the
 Lagrangian, C qd = d/dt(M) qd - d/dq (1/2 qd^T M qd), are kept as independent checks
-(tests, and MuJoCo). Single-instance; batch with vmap.
+(tests, and MuJoCo). :func:`inverse_dynamics` (recursive Newton-Euler) gives M qdd + C qd + G
+without M; the rollout's plant (:func:`plant_accelerations`) uses it for its reverse-mode
+rule. Single-instance; batch with vmap.
 """
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -94,20 +97,20 @@ class _Motion(NamedTuple):
     joint_axis: jnp.ndarray  # (n, 3) z_j, world frame
     world_inertia: jnp.ndarray  # (n + 1, 3, 3) R_i I_i R_i^T, base first
     angular_velocity: jnp.ndarray  # (n + 1, 3) omega_i, base first
-    link_bias: jnp.ndarray  # (n, 3) J_v,i' qd: CoM acceleration of link i at qdd = 0
-    angular_bias: jnp.ndarray  # (n + 1, 3) J_w,i' qd, base first
+    link_bias: jnp.ndarray  # (n, 3) CoM acceleration of link i: J_v,i' qd (+ J_v,i qdd if given)
+    angular_bias: jnp.ndarray  # (n + 1, 3) J_w,i' qd (+ J_w,i qdd), base first
 
 
-def _motion(model, params, q, qd) -> _Motion:
-    """Forward kinematics, then the outward velocity / bias-acceleration recursion.
+def _motion(model, params, q, qd, qdd=None) -> _Motion:
+    """Forward kinematics, then the outward velocity / acceleration recursion.
 
     Vectors fixed in a body rotate with it (x' = w x x), so with o_0 = p, w_0 = E phi',
-    alpha_0 = R Q' phi' (R' Q phi' = w_0 x w_0 = 0) and a_o(0) = 0 (p is a coordinate):
-        w_i = w_(i-1) + z_i theta_i',  alpha_i = alpha_(i-1) + w_(i-1) x z_i theta_i',
+    alpha_0 = R Q' phi' + E phi'' (R' Q phi' = w_0 x w_0 = 0) and a_o(0) = p'':
+        w_i = w_(i-1) + z_i theta_i',  alpha_i = alpha_(i-1) + w_(i-1) x z_i theta_i' + z_i theta_i'',
         a_o(i) = a_o(i-1) + alpha_(i-1) x r_i + w_(i-1) x (w_(i-1) x r_i),  r_i = o_i - o_(i-1),
         a_ci = a_o(i) + alpha_i x s_i + w_i x (w_i x s_i),  s_i = c_i - o_i.
-    Equal to a jvp of the body velocities along qd (tested through C qd), with no
-    derivative of any rotation matrix.
+    With qdd = None (zero) these are the bias accelerations J' qd: equal to a jvp of the
+    body velocities along qd (tested through C qd), with no derivative of any rotation.
     """
     frames = link_frames(model, params, q)
     rotation = frames.base_rotation
@@ -115,6 +118,8 @@ def _motion(model, params, q, qd) -> _Motion:
     E = rotation @ Q
     omega, alpha = E @ qd[3:6], rotation @ (Q_dot @ qd[3:6])
     origin, a_origin = q[:3], jnp.zeros(3, q.dtype)
+    if qdd is not None:
+        alpha, a_origin = alpha + E @ qdd[3:6], qdd[:3]
     omegas, alphas, link_bias = [omega], [alpha], []
     for i in range(model.n_joints):
         r = frames.joint_origin[i] - origin
@@ -122,6 +127,8 @@ def _motion(model, params, q, qd) -> _Motion:
         origin = frames.joint_origin[i]
         joint_rate = frames.joint_axis[i] * qd[6 + i]
         alpha = alpha + jnp.cross(omega, joint_rate)
+        if qdd is not None:
+            alpha = alpha + frames.joint_axis[i] * qdd[6 + i]
         omega = omega + joint_rate
         s = frames.link_com[i] - origin
         link_bias.append(a_origin + jnp.cross(alpha, s) + jnp.cross(omega, jnp.cross(omega, s)))
@@ -158,15 +165,12 @@ def dynamics_terms(model, params, q, qd) -> DynamicsTerms:
     against the dense Jacobian formula (:func:`mass_matrix_from_jacobians`), autodiff of the
     Lagrangian and MuJoCo; about 2x fewer FLOPs than the dense products.
     """
-    n = model.n_joints
     dtype = q.dtype
     motion = _motion(model, params, q, qd)
     m = params.link_mass
     total_mass = params.base_mass + jnp.sum(m)
     E = motion.euler_to_world
-    chain = jnp.tril(jnp.ones((n, n), dtype))[:, :, None]  # joint j moves link i iff j <= i
-    L = jnp.cross(motion.joint_axis[None, :, :], motion.joint_lever) * chain  # (i, j, 3)
-    Z = motion.joint_axis[None, :, :] * chain  # (i, j, 3)
+    L, Z = _chain_columns(motion)
     lever, link_inertia = motion.lever, motion.world_inertia[1:]
 
     h = m @ lever  # (3,) = m_L (p_c - p)
@@ -181,19 +185,56 @@ def dynamics_terms(model, params, q, qd) -> DynamicsTerms:
     M = jnp.block([[M_tt, M_tr], [M_tr.T, M_rr]])
 
     def generalised(link_force, torque, base_force):
-        """sum_i J_v,i^T F_i + J_w,i^T tau_i (+ the base's J_v,0^T F_0) in q coordinates."""
-        moment = jnp.sum(jnp.cross(lever, link_force), axis=0) + jnp.sum(torque, axis=0)
-        joints = jnp.einsum("ijk,ik->j", L, link_force) + jnp.einsum("ijk,ik->j", Z, torque[1:])
-        return jnp.concatenate([base_force + jnp.sum(link_force, axis=0), E.T @ moment, joints])
+        return _generalised(motion, L, Z, link_force, torque, base_force)
 
-    I_w, omega = motion.world_inertia, motion.angular_velocity
-    spin = jnp.einsum("ikl,il->ik", I_w, omega)
-    torque = jnp.einsum("ikl,il->ik", I_w, motion.angular_bias) + jnp.cross(omega, spin)
+    torque = _body_torques(motion)
     coriolis = generalised(m[:, None] * motion.link_bias, torque, jnp.zeros(3, dtype))
     up = jnp.array([0.0, 0.0, model.gravity], dtype)
     gravity = generalised(m[:, None] * up, jnp.zeros_like(torque), params.base_mass * up)
     com = q[:3] + h / total_mass
     return DynamicsTerms(M, coriolis, gravity, total_mass, com, M_tr, M_rr)
+
+
+def _chain_columns(motion: _Motion):
+    """L[i, j] = z_j x (c_i - o_j) and Z[i, j] = z_j where joint j moves link i (j <= i), else 0."""
+    n = motion.joint_axis.shape[0]
+    chain = jnp.tril(jnp.ones((n, n), motion.lever.dtype))[:, :, None]
+    axis = motion.joint_axis[None, :, :]
+    return jnp.cross(axis, motion.joint_lever) * chain, axis * chain
+
+
+def _generalised(motion: _Motion, L, Z, link_force, torque, base_force):
+    """sum_i J_v,i^T F_i + J_w,i^T tau_i (+ the base's J_v,0^T F_0) in q coordinates.
+
+    link_force (n, 3) at the link CoMs, torque (n + 1, 3) base first, base_force (3,).
+    """
+    moment = jnp.sum(jnp.cross(motion.lever, link_force), axis=0) + jnp.sum(torque, axis=0)
+    joints = jnp.einsum("ijk,ik->j", L, link_force) + jnp.einsum("ijk,ik->j", Z, torque[1:])
+    return jnp.concatenate([base_force + jnp.sum(link_force, axis=0), motion.euler_to_world.T @ moment, joints])
+
+
+def _body_torques(motion: _Motion):
+    """I_i alpha_i + w_i x I_i w_i for every body (world frame), (n + 1, 3)."""
+    I_w, omega = motion.world_inertia, motion.angular_velocity
+    spin = jnp.einsum("ikl,il->ik", I_w, omega)
+    return jnp.einsum("ikl,il->ik", I_w, motion.angular_bias) + jnp.cross(omega, spin)
+
+
+def inverse_dynamics(model, params, q, qd, qdd):
+    """M(q) qdd + C(q, qd) qd + G(q) of eq. (1), (6 + n,), by recursive Newton-Euler.
+
+    One outward pass for the body accelerations (:func:`_motion` with qdd), the Newton-Euler
+    forces m_i (a_i + g b3) and torques I_i alpha_i + w_i x I_i w_i, projected on q with the
+    Jacobians' block structure. No M is formed: O(n^2) work (O(n) bodies times the chain's
+    columns) against the assembly and solve of forward dynamics. It also gives the
+    plant's reverse-mode derivative (:func:`plant_accelerations`).
+    """
+    motion = _motion(model, params, q, qd, qdd)
+    L, Z = _chain_columns(motion)
+    up = jnp.array([0.0, 0.0, model.gravity], q.dtype)
+    link_force = params.link_mass[:, None] * (motion.link_bias + up)
+    base_force = params.base_mass * (qdd[:3] + up)
+    return _generalised(motion, L, Z, link_force, _body_torques(motion), base_force)
 
 
 def mass_matrix_from_jacobians(jac: Jacobians):
@@ -256,14 +297,53 @@ def forward_dynamics(model, params, q, qd, u, delta=None):
     """
     terms = dynamics_terms(model, params, q, qd)
     rhs = generalized_force(model, q, u, delta) - terms.coriolis - terms.gravity
+    return _solve_mass(terms.total_mass, terms.M_tr, terms.M_rr, rhs)
+
+
+def _solve_mass(total_mass, M_tr, M_rr, rhs):
+    """M^{-1} rhs for M = [[m_L I, M_tr], [M_tr^T, M_rr]]: Schur complement on the rotations."""
     f_t, f_r = rhs[:3], rhs[3:]
-    m_L, M_tr = terms.total_mass, terms.M_tr
-    M_r = terms.M_rr - M_tr.T @ M_tr / m_L
+    M_r = M_rr - M_tr.T @ M_tr / total_mass
     # Unrolled Cholesky (M_r~ is SPD): under vmap on CPU a LAPACK solve per instance costs
     # ~3x more than the scalar elimination (experiments/profile_step.py). Its custom
-    # derivative reuses the factor: value_and_grad of the tuning loss ~17 % faster.
-    r_dd = ur.spd_solve(M_r, f_r - M_tr.T @ f_t / m_L)
-    return jnp.concatenate([(f_t - M_tr @ r_dd) / m_L, r_dd])
+    # derivative reuses the factor.
+    r_dd = ur.spd_solve(M_r, f_r - M_tr.T @ f_t / total_mass)
+    return jnp.concatenate([(f_t - M_tr @ r_dd) / total_mass, r_dd])
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0,))
+def plant_accelerations(model, params, q, qd, u, delta):
+    """:func:`forward_dynamics` (delta required) with a reverse-mode rule of its own.
+
+    Differentiating the implicit equation r(x, qdd) = B u + Delta - ID(q, qd, qdd) = 0
+    gives dqdd = M^{-1} (dr at fixed qdd), so the VJP of a cotangent g is the VJP of r
+    (:func:`inverse_dynamics`, no M) at mu = M^{-1} g. The residuals are the inputs, qdd
+    and M's two blocks; autodiff of the forward computation would instead store and
+    transpose every intermediate of the mass-matrix assembly and the factorisation. The
+    rollout integrates the plant with this; forward-mode (jvp / jacfwd) does not apply to
+    a custom VJP, so the public :func:`forward_dynamics` stays plain.
+    """
+    return forward_dynamics(model, params, q, qd, u, delta)
+
+
+def _plant_fwd(model, params, q, qd, u, delta):
+    terms = dynamics_terms(model, params, q, qd)
+    rhs = generalized_force(model, q, u, delta) - terms.coriolis - terms.gravity
+    qdd = _solve_mass(terms.total_mass, terms.M_tr, terms.M_rr, rhs)
+    return qdd, (params, q, qd, u, delta, qdd, terms.total_mass, terms.M_tr, terms.M_rr)
+
+
+def _plant_bwd(model, residuals, g):
+    params, q, qd, u, delta, qdd, total_mass, M_tr, M_rr = residuals
+    mu = _solve_mass(total_mass, M_tr, M_rr, g)  # M is symmetric: M^{-T} g = M^{-1} g
+
+    def residual(params, q, qd, u, delta):
+        return generalized_force(model, q, u, delta) - inverse_dynamics(model, params, q, qd, qdd)
+
+    return jax.vjp(residual, params, q, qd, u, delta)[1](mu)
+
+
+plant_accelerations.defvjp(_plant_fwd, _plant_bwd)
 
 
 def energy(model, params, q, qd):

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 
 from rise_jax.controllers import ControlSettings, make_controller
 from rise_jax.decoupled import decoupled_form
-from rise_jax.dynamics import forward_dynamics
+from rise_jax.dynamics import plant_accelerations
 from rise_jax.kinematics import system_com
 
 STATUS_NAMES = ("ok", "nan", "attitude-limit", "nonpositive-thrust")
@@ -203,7 +203,7 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
 
         def deriv(x, tau):
             qq, vv = x[: model.n_dof], x[model.n_dof :]
-            return jnp.concatenate([vv, forward_dynamics(model, true_params, qq, vv, u, disturbance(tau))])
+            return jnp.concatenate([vv, plant_accelerations(model, true_params, qq, vv, u, disturbance(tau))])
 
         def stage(j, carry):
             x, x_next, k_prev = carry
@@ -263,7 +263,9 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             # Errors at this step (state before integration, the input computed from it).
             com = system_com(model, true_params, q)
             com_d = scenario.reference(t)[:3]
-            err = jnp.concatenate([com - com_d, q[:3] - com_d, q[3:6] - log.q_f_desired[1:4], q[6:] - log.q_f_desired[4:]])
+            err = jnp.concatenate(
+                [com - com_d, q[:3] - com_d, q[3:6] - log.q_f_desired[1:4], q[6:] - log.q_f_desired[4:]]
+            )
 
             ok = (status == OK) & (k < n_steps)
             new_status = _failure_code(q_next, qd_next, u)
@@ -285,7 +287,9 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
                 final_squares=sums.final_squares + in_final * err**2,
                 count=sums.count + weight,
                 final_count=sums.final_count + in_final,
-                max_abs_position=jnp.where(live, jnp.maximum(sums.max_abs_position, jnp.abs(err[:3])), sums.max_abs_position),
+                max_abs_position=jnp.where(
+                    live, jnp.maximum(sums.max_abs_position, jnp.abs(err[:3])), sums.max_abs_position
+                ),
                 min_thrust=jnp.where(live, jnp.minimum(sums.min_thrust, u[0]), sums.min_thrust),
                 max_thrust=jnp.where(live, jnp.maximum(sums.max_thrust, u[0]), sums.max_thrust),
                 safety=safety,

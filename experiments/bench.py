@@ -67,8 +67,8 @@ def _timed(fn, *args, repeats: int = 3):
 # (d)'s reverse-mode variants: what the rollout stores for the backward pass.
 GRADIENT_VARIANTS = {
     "plain": {},  # every step's residuals
-    "chunks_500": {"checkpoint_every": 500},  # one carry per 500 steps (the tuner's old default)
-    "chunks_100_remat_step": {"checkpoint_every": 100, "remat_step": True},  # the tuner's default
+    "chunks_500": {"checkpoint_every": 500},  # one carry per 500 steps (the tuner's default)
+    "chunks_100_remat_step": {"checkpoint_every": 100, "remat_step": True},  # tune --checkpoint-every 100 --remat-step
 }
 
 

@@ -49,9 +49,9 @@ class SimSettings:
     # jax.checkpoint, so the gradient stores one carry per chunk, not every step.
     checkpoint_every: int = 0
     # True also wraps every control step in jax.checkpoint: the backward pass recomputes
-    # a step's intermediates from its carry instead of storing them. With 100-step chunks,
-    # 16 draws x 2 s f32: value_and_grad 4.3x forward with 1 MiB of XLA temp buffers,
-    # against 4.7x / 696 MiB unchunked and 4.4x / 174 MiB with 500-step chunks
+    # a step's intermediates from its carry instead of storing them. 16 draws x 2 s f32:
+    # value_and_grad 1.80 s with 100-step chunks + remat and 0 MiB of XLA temp buffers,
+    # 1.56 s / 39 MiB with 500-step chunks alone, 1.70 s / 157 MiB unchunked
     # (experiments/bench.py (d), one run).
     remat_step: bool = False
     # Safety margins of the ``safety_violation`` metric (a smooth, differentiable warning

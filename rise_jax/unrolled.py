@@ -7,8 +7,9 @@ with constant 0 / 1 are resolved in Python.
 Why: under ``vmap`` on CPU, ``jnp.linalg.solve`` of a tiny matrix is a batched LAPACK
 call; written as scalar elimination, each JAX scalar becomes a contiguous (B,) vector
 and the solve fuses into elementwise loops. Measured in one process at batch 256
-float32 (experiments/profile_step.py and the closing note of #6): an 8x8 solve 0.70 ->
-0.21 us per instance, the plant's RK4 step about 25 % faster. Writing the *whole*
+float32 (experiments/profile_step.py and the closing note of #6): an 8x8 solve (the plant's
+solve then; now the (3 + n) x (3 + n) Schur complement) 0.70 -> 0.21 us per instance,
+the plant's RK4 step about 25 % faster. Writing the *whole*
 dynamics this way was tried and dropped: XLA's CPU fusion then recomputes shared
 scalars inside every consumer (16k fused instructions for a 4k-op forward dynamics),
 and compile time tripled.

@@ -53,8 +53,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--noise-q", type=float, default=0.0, help="measurement noise std on q")
     p.add_argument("--noise-qd", type=float, default=0.0, help="measurement noise std on qd")
     p.add_argument("--popsize", type=int, default=8, help="CMA-ES / random-search population")
-    p.add_argument("--checkpoint-every", type=int, default=100,
-                   help="control steps per jax.checkpoint chunk (0: none); each step is rematerialised too")
+    p.add_argument("--checkpoint-every", type=int, default=500,
+                   help="control steps per jax.checkpoint chunk (0: none)")
+    p.add_argument("--remat-step", action="store_true",
+                   help="also rematerialise every step in the backward pass (least memory, ~15%% slower)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--out", required=True)
     p.set_defaults(eps=0.05)
@@ -93,6 +95,7 @@ def run(args) -> int:
             noise_q=args.noise_q,
             noise_qd=args.noise_qd,
             checkpoint_every=args.checkpoint_every if args.checkpoint_every < settings.n_steps else 0,
+            remat_step=args.remat_step,
             thrust_margin=args.thrust_margin,
             tilt_margin=args.tilt_margin,
         )

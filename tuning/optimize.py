@@ -122,12 +122,10 @@ class Tuner:
 
     def train_settings(self, eps: float) -> SimSettings:
         s = self.problem.settings
-        # With chunked checkpointing on, also rematerialise every step in the backward pass:
-        # same gradient, 1 MiB of XLA temp buffers instead of 174 MiB (500-step chunks alone)
-        # and no slower (16 draws x 2 s, experiments/bench.py (d)).
-        return replace(
-            s, record=False, remat_step=s.checkpoint_every > 0, control=replace(s.control, sign="smooth", sign_eps=eps)
-        )
+        # checkpoint_every / remat_step are the problem's (tune CLI: 500-step chunks, no
+        # per-step remat: 16 draws x 2 s f32, value_and_grad 1.56 s / 39 MiB of XLA temp
+        # buffers against 1.80 s / 0 MiB with 100-step chunks + remat, experiments/bench.py (d)).
+        return replace(s, record=False, control=replace(s.control, sign="smooth", sign_eps=eps))
 
     def _draws(self, stream: int, count: int):
         return _draw_set(self.sampler, self.config.seed, stream, count)

@@ -52,7 +52,7 @@ def decoupled_form(model, params, q, qd) -> DecoupledForm:
     total_mass, M_tr = terms.total_mass, terms.M_tr
     # M_t = m_L I_3 (p is the base CoM), so S = -M_t^{-1} M_tr = -M_tr / m_L.
     S = -M_tr / total_mass
-    M_r = terms.M_rr - M_tr.T @ M_tr / total_mass
+    M_r = terms.M_r
     bias = terms.coriolis
     # Lower block of S_tilde^T (M S_tilde' eta' + C q'): the S_tilde' part cancels exactly.
     Cr_rdot = S.T @ bias[:3] + bias[3:]

@@ -61,18 +61,21 @@ def body_jacobians(model, params, q) -> Jacobians:
         axis=2,
     )
 
-    world_inertia = jnp.concatenate(
-        [
-            (rotation @ params.base_inertia @ rotation.T)[None],
-            frames.link_rotation @ params.link_inertia @ jnp.swapaxes(frames.link_rotation, 1, 2),
-        ]
-    )
+    world_inertia = _world_inertias(params, frames)
     return Jacobians(
         linear=jnp.concatenate([base_lin[None], link_lin]),
         angular=jnp.concatenate([base_ang[None], link_ang]),
         world_inertia=world_inertia,
         mass=jnp.concatenate([params.base_mass[None], params.link_mass]),
         com=jnp.concatenate([q[None, :3], frames.link_com]),
+    )
+
+
+def _world_inertias(params, frames):
+    """R_i I_i R_i^T of every body (base first), (n + 1, 3, 3): the inertias in the world frame."""
+    R, links = frames.base_rotation, frames.link_rotation
+    return jnp.concatenate(
+        [(R @ params.base_inertia @ R.T)[None], links @ params.link_inertia @ jnp.swapaxes(links, 1, 2)]
     )
 
 
@@ -86,6 +89,11 @@ class DynamicsTerms(NamedTuple):
     com: jnp.ndarray  # (3,) m, system CoM p_c
     M_tr: jnp.ndarray  # (3, 3 + n), M[:3, 3:] (M[:3, :3] = m_L I_3: p is the base CoM)
     M_rr: jnp.ndarray  # (3 + n, 3 + n), M[3:, 3:]
+
+    @property
+    def M_r(self):
+        """M_r~ = M_rr - M_tr^T M_tr / m_L, the Schur complement of M_t = m_L I_3 (Proposition 1)."""
+        return self.M_rr - self.M_tr.T @ self.M_tr / self.total_mass
 
 
 class _Motion(NamedTuple):
@@ -134,12 +142,7 @@ def _motion(model, params, q, qd, qdd=None) -> _Motion:
         link_bias.append(a_origin + jnp.cross(alpha, s) + jnp.cross(omega, jnp.cross(omega, s)))
         omegas.append(omega)
         alphas.append(alpha)
-    world_inertia = jnp.concatenate(
-        [
-            (rotation @ params.base_inertia @ rotation.T)[None],
-            frames.link_rotation @ params.link_inertia @ jnp.swapaxes(frames.link_rotation, 1, 2),
-        ]
-    )
+    world_inertia = _world_inertias(params, frames)
     return _Motion(
         euler_to_world=E,
         lever=frames.link_com - q[:3],
@@ -184,13 +187,10 @@ def dynamics_terms(model, params, q, qd) -> DynamicsTerms:
     M_tt = total_mass * jnp.eye(3, dtype=dtype)
     M = jnp.block([[M_tt, M_tr], [M_tr.T, M_rr]])
 
-    def generalised(link_force, torque, base_force):
-        return _generalised(motion, L, Z, link_force, torque, base_force)
-
     torque = _body_torques(motion)
-    coriolis = generalised(m[:, None] * motion.link_bias, torque, jnp.zeros(3, dtype))
+    coriolis = _generalised(motion, L, Z, m[:, None] * motion.link_bias, torque, jnp.zeros(3, dtype))
     up = jnp.array([0.0, 0.0, model.gravity], dtype)
-    gravity = generalised(m[:, None] * up, jnp.zeros_like(torque), params.base_mass * up)
+    gravity = _generalised(motion, L, Z, m[:, None] * up, jnp.zeros_like(torque), params.base_mass * up)
     com = q[:3] + h / total_mass
     return DynamicsTerms(M, coriolis, gravity, total_mass, com, M_tr, M_rr)
 
@@ -295,15 +295,20 @@ def forward_dynamics(model, params, q, qd, u, delta=None):
     M[:3, :3] = m_L I_3, so the translation is eliminated exactly (the Schur complement is
     Proposition 1's M_r~): only the (3 + n) x (3 + n) SPD block is factorised.
     """
+    return _forward_dynamics_and_mass(model, params, q, qd, u, delta)[0]
+
+
+def _forward_dynamics_and_mass(model, params, q, qd, u, delta):
+    """(qdd, (m_L, M_tr, M_r~)): the accelerations and the blocks that solve with M again."""
     terms = dynamics_terms(model, params, q, qd)
     rhs = generalized_force(model, q, u, delta) - terms.coriolis - terms.gravity
-    return _solve_mass(terms.total_mass, terms.M_tr, terms.M_rr, rhs)
+    blocks = (terms.total_mass, terms.M_tr, terms.M_r)
+    return _solve_mass(*blocks, rhs), blocks
 
 
-def _solve_mass(total_mass, M_tr, M_rr, rhs):
-    """M^{-1} rhs for M = [[m_L I, M_tr], [M_tr^T, M_rr]]: Schur complement on the rotations."""
+def _solve_mass(total_mass, M_tr, M_r, rhs):
+    """M^{-1} rhs for M = [[m_L I, M_tr], [M_tr^T, M_rr]], M_r = M_rr - M_tr^T M_tr / m_L."""
     f_t, f_r = rhs[:3], rhs[3:]
-    M_r = M_rr - M_tr.T @ M_tr / total_mass
     # Unrolled Cholesky (M_r~ is SPD): under vmap on CPU a LAPACK solve per instance costs
     # ~3x more than the scalar elimination (experiments/profile_step.py). Its custom
     # derivative reuses the factor.
@@ -318,7 +323,7 @@ def plant_accelerations(model, params, q, qd, u, delta):
     Differentiating the implicit equation r(x, qdd) = B u + Delta - ID(q, qd, qdd) = 0
     gives dqdd = M^{-1} (dr at fixed qdd), so the VJP of a cotangent g is the VJP of r
     (:func:`inverse_dynamics`, no M) at mu = M^{-1} g. The residuals are the inputs, qdd
-    and M's two blocks; autodiff of the forward computation would instead store and
+    and M's blocks (m_L, M_tr, M_r~); autodiff of the forward computation would instead store and
     transpose every intermediate of the mass-matrix assembly and the factorisation. The
     rollout integrates the plant with this; forward-mode (jvp / jacfwd) does not apply to
     a custom VJP, so the public :func:`forward_dynamics` stays plain.
@@ -327,15 +332,13 @@ def plant_accelerations(model, params, q, qd, u, delta):
 
 
 def _plant_fwd(model, params, q, qd, u, delta):
-    terms = dynamics_terms(model, params, q, qd)
-    rhs = generalized_force(model, q, u, delta) - terms.coriolis - terms.gravity
-    qdd = _solve_mass(terms.total_mass, terms.M_tr, terms.M_rr, rhs)
-    return qdd, (params, q, qd, u, delta, qdd, terms.total_mass, terms.M_tr, terms.M_rr)
+    qdd, blocks = _forward_dynamics_and_mass(model, params, q, qd, u, delta)
+    return qdd, (params, q, qd, u, delta, qdd, blocks)
 
 
 def _plant_bwd(model, residuals, g):
-    params, q, qd, u, delta, qdd, total_mass, M_tr, M_rr = residuals
-    mu = _solve_mass(total_mass, M_tr, M_rr, g)  # M is symmetric: M^{-T} g = M^{-1} g
+    params, q, qd, u, delta, qdd, blocks = residuals
+    mu = _solve_mass(*blocks, g)  # M is symmetric: M^{-T} g = M^{-1} g
 
     def residual(params, q, qd, u, delta):
         return generalized_force(model, q, u, delta) - inverse_dynamics(model, params, q, qd, qdd)

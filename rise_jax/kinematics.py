@@ -16,24 +16,6 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def rot_x(a):
-    c, s = jnp.cos(a), jnp.sin(a)
-    o, z = jnp.ones_like(a), jnp.zeros_like(a)
-    return jnp.array([[o, z, z], [z, c, -s], [z, s, c]])
-
-
-def rot_y(a):
-    c, s = jnp.cos(a), jnp.sin(a)
-    o, z = jnp.ones_like(a), jnp.zeros_like(a)
-    return jnp.array([[c, z, s], [z, o, z], [-s, z, c]])
-
-
-def rot_z(a):
-    c, s = jnp.cos(a), jnp.sin(a)
-    o, z = jnp.ones_like(a), jnp.zeros_like(a)
-    return jnp.array([[c, -s, z], [s, c, z], [z, z, o]])
-
-
 def euler_zyx_matrix(phi):
     """R = Rz(phi[2]) Ry(phi[1]) Rx(phi[0]); phi: (3,) rad -> (3, 3).
 
@@ -63,7 +45,11 @@ def times_constant(a, c):
     columns = c[:, None] if c.ndim == 1 else c
     out = []
     for j in range(columns.shape[1]):
-        terms = [a[:, k] if columns[k, j] == 1 else a[:, k] * float(columns[k, j]) for k in range(columns.shape[0]) if columns[k, j] != 0]
+        terms = [
+            a[:, k] if columns[k, j] == 1 else a[:, k] * float(columns[k, j])
+            for k in range(columns.shape[0])
+            if columns[k, j] != 0
+        ]
         out.append(sum(terms[1:], terms[0]) if terms else jnp.zeros(a.shape[0], a.dtype))
     return out[0] if c.ndim == 1 else jnp.stack(out, axis=1)
 
@@ -77,12 +63,6 @@ def euler_rate_matrix(phi):
     sp, cp = jnp.sin(phi[1]), jnp.cos(phi[1])
     o, z = jnp.ones_like(sr), jnp.zeros_like(sr)
     return jnp.array([[o, z, -sp], [z, cr, sr * cp], [z, -sr, cr * cp]])
-
-
-def axis_angle_matrix(axis, angle):
-    """Rodrigues' formula for a unit axis (3,) and an angle (scalar) -> (3, 3)."""
-    k = skew(axis)
-    return jnp.eye(3, dtype=k.dtype) + jnp.sin(angle) * k + (1.0 - jnp.cos(angle)) * (k @ k)
 
 
 def skew(v):
@@ -118,7 +98,9 @@ def link_frames(model, params, q) -> LinkFrames:
         # Rodrigues with a constant axis: fixed @ (I + sin K + (1 - cos) K^2).
         k = np.cross(np.asarray(model.axis[i], np.float64), -np.eye(3))  # skew(axis), constant
         angle = theta[i]
-        rotation = fixed + jnp.sin(angle) * times_constant(fixed, k) + (1.0 - jnp.cos(angle)) * times_constant(fixed, k @ k)
+        rotation = (
+            fixed + jnp.sin(angle) * times_constant(fixed, k) + (1.0 - jnp.cos(angle)) * times_constant(fixed, k @ k)
+        )
         origins.append(origin)
         axes.append(times_constant(fixed, model.axis[i]))
         rotations.append(rotation)

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from rise_jax import unrolled as ur
-from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix, link_frames, skew
+from rise_jax.kinematics import components, cross, euler_rate_matrix, euler_zyx_matrix, link_frames, skew
 
 
 class Jacobians(NamedTuple):
@@ -53,7 +53,7 @@ def body_jacobians(model, params, q) -> Jacobians:
     lin_euler = -jax.vmap(skew)(lever) @ euler_to_world  # (n, 3, 3)
     arm = frames.link_com[:, None, :] - frames.joint_origin[None, :, :]  # (i, j, 3)
     chain = jnp.tril(jnp.ones((n, n), dtype))  # joint j moves link i iff j <= i
-    lin_theta = jnp.cross(frames.joint_axis[None, :, :], arm) * chain[:, :, None]  # (i, j, 3)
+    lin_theta = cross(frames.joint_axis[None, :, :], arm) * chain[:, :, None]  # (i, j, 3)
     link_lin = jnp.concatenate([jnp.broadcast_to(eye3, (n, 3, 3)), lin_euler, jnp.swapaxes(lin_theta, 1, 2)], axis=2)
     ang_theta = frames.joint_axis[None, :, :] * chain[:, :, None]  # (i, j, 3)
     link_ang = jnp.concatenate(
@@ -120,26 +120,34 @@ def _motion(model, params, q, qd, qdd=None) -> _Motion:
     With qdd = None (zero) these are the bias accelerations J' qd: equal to a jvp of the
     body velocities along qd (tested through C qd), with no derivative of any rotation.
     """
+    n = model.n_joints
     frames = link_frames(model, params, q)
     rotation = frames.base_rotation
-    Q, Q_dot = jax.jvp(euler_rate_matrix, (q[3:6],), (qd[3:6],))
+    p, phi = q[:3], q[3:6]
+    p_dot, phi_dot, theta_dot = jnp.split(qd, [3, 6])
+    Q, Q_dot = jax.jvp(euler_rate_matrix, (phi,), (phi_dot,))
     E = rotation @ Q
-    omega, alpha = E @ qd[3:6], rotation @ (Q_dot @ qd[3:6])
-    origin, a_origin = q[:3], jnp.zeros(3, q.dtype)
+    omega, alpha = E @ phi_dot, rotation @ (Q_dot @ phi_dot)
+    origin, a_origin = p, jnp.zeros(3, q.dtype)
     if qdd is not None:
-        alpha, a_origin = alpha + E @ qdd[3:6], qdd[:3]
+        p_ddot, phi_ddot, theta_ddot = jnp.split(qdd, [3, 6])
+        alpha, a_origin = alpha + E @ phi_ddot, p_ddot
+        theta_ddot = components(theta_ddot)
+    # One unstack per stacked quantity (see components): its transpose is one stack.
+    origins, axes, coms = (components(x) for x in (frames.joint_origin, frames.joint_axis, frames.link_com))
+    theta_dot = components(theta_dot)
     omegas, alphas, link_bias = [omega], [alpha], []
-    for i in range(model.n_joints):
-        r = frames.joint_origin[i] - origin
-        a_origin = a_origin + jnp.cross(alpha, r) + jnp.cross(omega, jnp.cross(omega, r))
-        origin = frames.joint_origin[i]
-        joint_rate = frames.joint_axis[i] * qd[6 + i]
-        alpha = alpha + jnp.cross(omega, joint_rate)
+    for i in range(n):
+        r = origins[i] - origin
+        a_origin = a_origin + cross(alpha, r) + cross(omega, cross(omega, r))
+        origin = origins[i]
+        joint_rate = axes[i] * theta_dot[i]
+        alpha = alpha + cross(omega, joint_rate)
         if qdd is not None:
-            alpha = alpha + frames.joint_axis[i] * qdd[6 + i]
+            alpha = alpha + axes[i] * theta_ddot[i]
         omega = omega + joint_rate
-        s = frames.link_com[i] - origin
-        link_bias.append(a_origin + jnp.cross(alpha, s) + jnp.cross(omega, jnp.cross(omega, s)))
+        s = coms[i] - origin
+        link_bias.append(a_origin + cross(alpha, s) + cross(omega, cross(omega, s)))
         omegas.append(omega)
         alphas.append(alpha)
     world_inertia = _world_inertias(params, frames)
@@ -179,7 +187,7 @@ def dynamics_terms(model, params, q, qd) -> DynamicsTerms:
     h = m @ lever  # (3,) = m_L (p_c - p)
     lever_sq = jnp.einsum("i,ik,il->kl", m, lever, lever)
     W = jnp.sum(motion.world_inertia, axis=0) + jnp.trace(lever_sq) * jnp.eye(3, dtype=dtype) - lever_sq
-    K = jnp.einsum("i,ijk->kj", m, jnp.cross(lever[:, None, :], L)) + jnp.einsum("ikl,ijl->kj", link_inertia, Z)
+    K = jnp.einsum("i,ijk->kj", m, cross(lever[:, None, :], L)) + jnp.einsum("ikl,ijl->kj", link_inertia, Z)
     M_p_theta = jnp.einsum("i,ijk->kj", m, L)
     M_theta = jnp.einsum("i,ijk,ilk->jl", m, L, L) + jnp.einsum("ijk,ikl,iml->jm", Z, link_inertia, Z)
     M_tr = jnp.concatenate([-skew(h) @ E, M_p_theta], axis=1)
@@ -200,7 +208,7 @@ def _chain_columns(motion: _Motion):
     n = motion.joint_axis.shape[0]
     chain = jnp.tril(jnp.ones((n, n), motion.lever.dtype))[:, :, None]
     axis = motion.joint_axis[None, :, :]
-    return jnp.cross(axis, motion.joint_lever) * chain, axis * chain
+    return cross(axis, motion.joint_lever) * chain, axis * chain
 
 
 def _generalised(motion: _Motion, L, Z, link_force, torque, base_force):
@@ -208,7 +216,7 @@ def _generalised(motion: _Motion, L, Z, link_force, torque, base_force):
 
     link_force (n, 3) at the link CoMs, torque (n + 1, 3) base first, base_force (3,).
     """
-    moment = jnp.sum(jnp.cross(motion.lever, link_force), axis=0) + jnp.sum(torque, axis=0)
+    moment = jnp.sum(cross(motion.lever, link_force), axis=0) + jnp.sum(torque, axis=0)
     joints = jnp.einsum("ijk,ik->j", L, link_force) + jnp.einsum("ijk,ik->j", Z, torque[1:])
     return jnp.concatenate([base_force + jnp.sum(link_force, axis=0), motion.euler_to_world.T @ moment, joints])
 
@@ -217,7 +225,7 @@ def _body_torques(motion: _Motion):
     """I_i alpha_i + w_i x I_i w_i for every body (world frame), (n + 1, 3)."""
     I_w, omega = motion.world_inertia, motion.angular_velocity
     spin = jnp.einsum("ikl,il->ik", I_w, omega)
-    return jnp.einsum("ikl,il->ik", I_w, motion.angular_bias) + jnp.cross(omega, spin)
+    return jnp.einsum("ikl,il->ik", I_w, motion.angular_bias) + cross(omega, spin)
 
 
 def inverse_dynamics(model, params, q, qd, qdd):

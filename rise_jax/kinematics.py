@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -22,9 +23,10 @@ def euler_zyx_matrix(phi):
     Written out entry by entry (elementwise code XLA fuses) rather than as two 3x3 products,
     which under vmap are two batched dot kernels each (and twice that in reverse mode).
     """
-    sr, cr = jnp.sin(phi[0]), jnp.cos(phi[0])
-    sp, cp = jnp.sin(phi[1]), jnp.cos(phi[1])
-    sy, cy = jnp.sin(phi[2]), jnp.cos(phi[2])
+    roll, pitch, yaw = components(phi)
+    sr, cr = jnp.sin(roll), jnp.cos(roll)
+    sp, cp = jnp.sin(pitch), jnp.cos(pitch)
+    sy, cy = jnp.sin(yaw), jnp.cos(yaw)
     return jnp.array(
         [
             [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
@@ -32,6 +34,23 @@ def euler_zyx_matrix(phi):
             [-sp, cp * sr, cp * cr],
         ]
     )
+
+
+def components(x, axis=0):
+    """The slices of x along ``axis`` as a tuple, by one ``lax.unstack``.
+
+    Why not ``x[0], x[1], ...``: reverse mode transposes every slice into its own
+    zero-padded copy of x, summed afterwards (one kernel each on CPU, ~600 per closed-loop
+    step); the transpose of one unstack is one stack.
+    """
+    return jax.lax.unstack(x, axis=axis)
+
+
+def cross(a, b):
+    """a x b over the last axis (size 3), broadcasting like ``jnp.cross`` (see :func:`components`)."""
+    a0, a1, a2 = components(a, -1)
+    b0, b1, b2 = components(b, -1)
+    return jnp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def times_constant(a, c):
@@ -43,10 +62,11 @@ def times_constant(a, c):
     """
     c = np.asarray(c)
     columns = c[:, None] if c.ndim == 1 else c
+    a_columns = components(a, 1)
     out = []
     for j in range(columns.shape[1]):
         terms = [
-            a[:, k] if columns[k, j] == 1 else a[:, k] * float(columns[k, j])
+            a_columns[k] if columns[k, j] == 1 else a_columns[k] * float(columns[k, j])
             for k in range(columns.shape[0])
             if columns[k, j] != 0
         ]
@@ -59,16 +79,18 @@ def euler_rate_matrix(phi):
 
     Singular at |pitch| = pi/2 (Assumption 1 keeps us away from it).
     """
-    sr, cr = jnp.sin(phi[0]), jnp.cos(phi[0])
-    sp, cp = jnp.sin(phi[1]), jnp.cos(phi[1])
+    roll, pitch, _ = components(phi)
+    sr, cr = jnp.sin(roll), jnp.cos(roll)
+    sp, cp = jnp.sin(pitch), jnp.cos(pitch)
     o, z = jnp.ones_like(sr), jnp.zeros_like(sr)
     return jnp.array([[o, z, -sp], [z, cr, sr * cp], [z, -sr, cr * cp]])
 
 
 def skew(v):
     """The cross-product matrix: skew(a) @ b == cross(a, b)."""
-    z = jnp.zeros_like(v[0])
-    return jnp.array([[z, -v[2], v[1]], [v[2], z, -v[0]], [-v[1], v[0], z]])
+    v0, v1, v2 = components(v)
+    z = jnp.zeros_like(v0)
+    return jnp.array([[z, -v2, v1], [v2, z, -v0], [-v1, v0, z]])
 
 
 class LinkFrames(NamedTuple):
@@ -87,7 +109,8 @@ def link_frames(model, params, q) -> LinkFrames:
     The loop over joints is a Python loop: the number of joints is static and
     small, and XLA fuses the unrolled chain better than a scan of 3x3 products.
     """
-    p, phi, theta = q[:3], q[3:6], q[6:]
+    p, phi, theta = jnp.split(q, [3, 6])
+    angles = components(theta)
     rotation = euler_zyx_matrix(phi)
     base_rotation = rotation
     origin = p
@@ -97,7 +120,7 @@ def link_frames(model, params, q) -> LinkFrames:
         fixed = times_constant(rotation, model.origin_rotation[i])
         # Rodrigues with a constant axis: fixed @ (I + sin K + (1 - cos) K^2).
         k = np.cross(np.asarray(model.axis[i], np.float64), -np.eye(3))  # skew(axis), constant
-        angle = theta[i]
+        angle = angles[i]
         rotation = (
             fixed + jnp.sin(angle) * times_constant(fixed, k) + (1.0 - jnp.cos(angle)) * times_constant(fixed, k @ k)
         )

@@ -51,7 +51,8 @@ def entries(x):
     """A JAX array as nested lists of JAX scalars (x[i], x[i, j], ...)."""
     if x.ndim == 0:
         return x
-    return [entries(x[i]) for i in range(x.shape[0])]
+    # One unstack per axis, not x[i] slices: its transpose is one stack (kinematics.components).
+    return [entries(part) for part in jax.lax.unstack(x)] if x.shape[0] else []
 
 
 def to_array(values, dtype):

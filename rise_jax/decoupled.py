@@ -24,7 +24,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from rise_jax.dynamics import dynamics_terms
-from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix
+from rise_jax.kinematics import euler_rate_matrix, euler_rate_matrix_inverse, euler_zyx_matrix
 
 
 class DecoupledForm(NamedTuple):
@@ -41,6 +41,7 @@ class DecoupledForm(NamedTuple):
     M_f: jnp.ndarray  # (nr + 1, nr + 1), blkdiag(m_L, M_r~), eq. (4b)
     C_f: jnp.ndarray  # (nr + 1,), [m_L g; C_r~ r'], eq. (4b)
     B_f: jnp.ndarray  # (nr + 1, nr + 1), eq. (5b) input matrix acting on u_bar
+    B_f_inverse: jnp.ndarray  # (nr + 1, nr + 1), B_f^{-1} in closed form
     B_u: jnp.ndarray  # (2,), [b1^T R b3; b2^T R b3], eq. (4a)
 
 
@@ -69,6 +70,15 @@ def decoupled_form(model, params, q, qd) -> DecoupledForm:
             [(S.T @ thrust_direction / vertical)[:, None], Q_tilde],
         ]
     )
+    # B_f = [[1, 0], [b, Q~]] => B_f^{-1} = [[1, 0], [-Q~^{-1} b, Q~^{-1}]], Q~^{-1} = blkdiag(Q^{-T}, I_n):
+    # no elimination (the controller solves with B_f twice per step, and differentiates it).
+    Q_tilde_inverse = _blkdiag(euler_rate_matrix_inverse(q[3:6]).T, jnp.eye(n, dtype=dtype))
+    B_f_inverse = jnp.block(
+        [
+            [jnp.ones((1, 1), dtype), jnp.zeros((1, 3 + n), dtype)],
+            [-(Q_tilde_inverse @ B_f[1:, 0])[:, None], Q_tilde_inverse],
+        ]
+    )
     com = terms.com
     com_velocity = qd[:3] - S @ qd[3:]
     return DecoupledForm(
@@ -83,6 +93,7 @@ def decoupled_form(model, params, q, qd) -> DecoupledForm:
         M_f=M_f,
         C_f=C_f,
         B_f=B_f,
+        B_f_inverse=B_f_inverse,
         B_u=thrust_direction[:2],
     )
 

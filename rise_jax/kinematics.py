@@ -86,6 +86,20 @@ def euler_rate_matrix(phi):
     return jnp.array([[o, z, -sp], [z, cr, sr * cp], [z, -sr, cr * cp]])
 
 
+def euler_rate_matrix_inverse(phi):
+    """Q(phi)^{-1} in closed form: phi_dot = Q^{-1} omega_body, (3, 3) (tan and 1/cos of the pitch).
+
+    Written out so that solving with Q costs a few elementwise operations, in either direction
+    of autodiff, instead of an elimination (tested against the inverse).
+    """
+    roll, pitch, _ = components(phi)
+    sr, cr = jnp.sin(roll), jnp.cos(roll)
+    secant = 1.0 / jnp.cos(pitch)
+    tp = jnp.sin(pitch) * secant
+    o, z = jnp.ones_like(sr), jnp.zeros_like(sr)
+    return jnp.array([[o, sr * tp, cr * tp], [z, cr, -sr], [z, sr * secant, cr * secant]])
+
+
 def skew(v):
     """The cross-product matrix: skew(a) @ b == cross(a, b)."""
     v0, v1, v2 = components(v)

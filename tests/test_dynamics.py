@@ -29,6 +29,7 @@ from rise_jax import (
     split_disturbance,
     system_com,
 )
+from rise_jax.kinematics import euler_rate_matrix_inverse
 
 ALL = ["paper", "arm3", "no_arm"]
 SAMPLES = 50
@@ -104,6 +105,8 @@ def state_checks(model, params, q, qd, u, delta, qd_other):
     vertical = R[2, 2]  # b3^T R b3
     u_bar = jnp.concatenate([(vertical * T)[None], u[1:]])
     out["rhs_5b"] = form.B_f @ u_bar
+    out["B_f_inverse_B_f"] = form.B_f_inverse @ form.B_f
+    out["Q_inverse_Q"] = euler_rate_matrix_inverse(q[3:6]) @ euler_rate_matrix(q[3:6])
     B_printed = form.B_f.at[1:, 0].set(form.S.T @ R[:, 2])  # the paper's text: S^T R b3, no division
     out["rhs_5b_printed"] = B_printed @ u_bar
 
@@ -219,6 +222,13 @@ def test_disturbance_split(checks):
     # Delta_t = [I S] Delta is off by S Delta[3:] / m_L: small here (Delta[3:] is small) but
     # 1e5 times the tolerance the derived split meets.
     assert np.max(np.abs(r["pc_paper"] - r["pc_dd"])) > 1e-6 * np.max(np.abs(r["pc_dd"]))
+
+
+def test_closed_form_inverses(checks):
+    """B_f^{-1} (the controller's solve) and Q^{-1}, written out, invert B_f and Q."""
+    _, r, (model, *_) = checks
+    assert_close(r["B_f_inverse_B_f"], np.broadcast_to(np.eye(model.n_joints + 4), r["B_f_inverse_B_f"].shape), 1e-12)
+    assert_close(r["Q_inverse_Q"], np.broadcast_to(np.eye(3), r["Q_inverse_Q"].shape), 1e-12)
 
 
 def test_5b_input_matrix(checks):

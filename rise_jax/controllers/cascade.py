@@ -31,7 +31,6 @@ from typing import Callable, NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax import unrolled as ur
 from rise_jax.decoupled import decoupled_form
 
 
@@ -79,6 +78,7 @@ class Channel(NamedTuple):
     mass: jnp.ndarray  # (k, k) nominal M of the channel (m_L I_2 for u; M_f for f)
     bias: jnp.ndarray  # (k,) nominal C (0 for u; C_f for f)
     input_matrix: jnp.ndarray  # (k, k) nominal B (I_2 for u; B_f for f)
+    input_inverse: jnp.ndarray | None  # (k, k) B^{-1} (None: B is the identity, the u channel)
 
     @property
     def e1(self):
@@ -198,6 +198,7 @@ def make_cascade(
             mass=form.total_mass * jnp.eye(2, dtype=dtype),
             bias=jnp.zeros(2, dtype),
             input_matrix=jnp.eye(2, dtype=dtype),
+            input_inverse=None,
         )
         f = Channel(
             q=jnp.concatenate([form.com[2:], q[3:]]),
@@ -208,12 +209,14 @@ def make_cascade(
             mass=form.M_f,
             bias=form.C_f,
             input_matrix=form.B_f,
+            input_inverse=form.B_f_inverse,
         )
         return form, u, f
 
     def inverse_dynamics(channel: Channel, out: LawOutput):
         force = channel.bias + channel.mass @ out.accel + out.force_extra
-        return _solve_lower_block(channel.input_matrix, force) + out.input_extra
+        solved = force if channel.input_inverse is None else channel.input_inverse @ force
+        return solved + out.input_extra
 
     def raw_attitude(gains, state, form, u_ch, f_ch, q):
         u_u = inverse_dynamics(u_ch, law_u.output(gains, state.law_u, u_ch, sign))
@@ -258,19 +261,6 @@ def make_cascade(
         return u, new_state, log
 
     return Controller(name=name, init=init, step=step)
-
-
-def _solve_lower_block(matrix, force):
-    """Solve B u = force for B of the form [[1, 0], [b, Bt]] (B_f) or the identity (u channel).
-
-    Bt = blkdiag(Q^T, I_n) is solved by elimination without pivoting, valid under
-    Assumption 1 (see ``unrolled.lu_solve_no_pivot``).
-    """
-    if matrix.shape[0] == 2:
-        return force  # the u channel's B is the identity
-    first = force[:1]
-    rest = ur.lu_solve_no_pivot(ur.entries(matrix[1:, 1:]), ur.entries(force[1:] - matrix[1:, 0] * first[0]))
-    return jnp.concatenate([first, ur.to_array(rest, force.dtype)])
 
 
 __all__ = [

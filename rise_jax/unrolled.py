@@ -1,7 +1,7 @@
 """Unrolled scalar elimination for the small linear solves of the hot path (issue #6).
 
-A value is a Python float (a constant known while tracing, such as the 0s and 1s of
-blkdiag(Q^T, I_n)) or a JAX scalar; vectors are lists, matrices lists of rows; products
+A value is a Python float (a constant known while tracing, such as the 0s above a
+Cholesky factor's diagonal) or a JAX scalar; vectors are lists, matrices lists of rows; products
 with constant 0 / 1 are resolved in Python.
 
 Why: under ``vmap`` on CPU, ``jnp.linalg.solve`` of a tiny matrix is a batched LAPACK
@@ -105,34 +105,6 @@ def cholesky_substitute(L, b):
         for k in range(i + 1, m):
             acc = sub(acc, mul(L[k][i], x[k]))
         x[i] = acc / L[i][i]
-    return x
-
-
-def lu_solve_no_pivot(a, b):
-    """Solve a x = b (list of rows) by unrolled Gaussian elimination without pivoting.
-
-    Only for matrices whose leading principal minors stay away from zero. Used for the
-    cascade's blkdiag(Q(phi)^T, I_n), whose pivots are 1, cos(roll), cos(pitch) / cos(roll),
-    1, ...: nonzero under Assumption 1 (|roll|, |pitch| < pi/2).
-    """
-    m = len(b)
-    rows = [list(row) for row in a]
-    rhs = list(b)
-    for j in range(m):
-        inv = 1.0 / rows[j][j]
-        for i in range(j + 1, m):
-            factor = mul(rows[i][j], inv)
-            if is_const(factor) and factor == 0:
-                continue
-            for k in range(j + 1, m):
-                rows[i][k] = sub(rows[i][k], mul(factor, rows[j][k]))
-            rhs[i] = sub(rhs[i], mul(factor, rhs[j]))
-    x = [0.0] * m
-    for i in reversed(range(m)):
-        acc = rhs[i]
-        for k in range(i + 1, m):
-            acc = sub(acc, mul(rows[i][k], x[k]))
-        x[i] = mul(acc, 1.0 / rows[i][i])
     return x
 
 

@@ -40,12 +40,3 @@ def test_spd_solve_value_jvp_and_vjp_match_lapack(m):
 def test_spd_solve_of_an_indefinite_matrix_is_nan():
     a = jnp.asarray(np.diag([1.0, -1.0, 2.0]))
     assert np.all(np.isnan(np.asarray(ur.spd_solve(a, jnp.ones(3)))))
-
-
-def test_lu_solve_no_pivot_matches_lapack():
-    rng = np.random.default_rng(3)
-    a = rng.normal(size=(5, 5)) + 5 * np.eye(5)
-    b = rng.normal(size=5)
-    rows = [[float(v) for v in row] for row in a]
-    x = ur.to_array(ur.lu_solve_no_pivot(rows, [float(v) for v in b]), jnp.float64)
-    np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-12)

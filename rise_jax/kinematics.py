@@ -10,6 +10,7 @@ Conventions (seed section II):
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -17,6 +18,15 @@ import jax.numpy as jnp
 import numpy as np
 
 
+# Small elementwise functions of a few inputs are recomputed in reverse mode instead of
+# storing their scalar intermediates: a differentiated scan stores every residual of its
+# body in a buffer of its own (one store kernel per residual per step), and recomputing
+# these costs a fused elementwise kernel. prevent_cse=False: where the forward values are
+# still at hand (no scan boundary between them), XLA may reuse them.
+_recomputed = partial(jax.checkpoint, prevent_cse=False)
+
+
+@_recomputed
 def euler_zyx_matrix(phi):
     """R = Rz(phi[2]) Ry(phi[1]) Rx(phi[0]); phi: (3,) rad -> (3, 3).
 
@@ -46,6 +56,7 @@ def components(x, axis=0):
     return jax.lax.unstack(x, axis=axis)
 
 
+@_recomputed
 def cross(a, b):
     """a x b over the last axis (size 3), broadcasting like ``jnp.cross`` (see :func:`components`)."""
     a0, a1, a2 = components(a, -1)
@@ -74,6 +85,7 @@ def times_constant(a, c):
     return out[0] if c.ndim == 1 else jnp.stack(out, axis=1)
 
 
+@_recomputed
 def euler_rate_matrix(phi):
     """Q(phi), the Jacobian of eq. (1)'s B: omega_body = Q(phi) phi_dot, (3, 3).
 
@@ -86,6 +98,7 @@ def euler_rate_matrix(phi):
     return jnp.array([[o, z, -sp], [z, cr, sr * cp], [z, -sr, cr * cp]])
 
 
+@_recomputed
 def euler_rate_matrix_inverse(phi):
     """Q(phi)^{-1} in closed form: phi_dot = Q^{-1} omega_body, (3, 3) (tan and 1/cos of the pitch).
 
@@ -100,6 +113,7 @@ def euler_rate_matrix_inverse(phi):
     return jnp.array([[o, sr * tp, cr * tp], [z, cr, -sr], [z, sr * secant, cr * secant]])
 
 
+@_recomputed
 def skew(v):
     """The cross-product matrix: skew(a) @ b == cross(a, b)."""
     v0, v1, v2 = components(v)

@@ -50,8 +50,8 @@ class SimSettings:
     checkpoint_every: int = 0
     # True also wraps every control step in jax.checkpoint: the backward pass recomputes
     # a step's intermediates from its carry instead of storing them. 16 draws x 2 s f32:
-    # value_and_grad 1.80 s with 100-step chunks + remat and 0 MiB of XLA temp buffers,
-    # 1.56 s / 39 MiB with 500-step chunks alone, 1.70 s / 157 MiB unchunked
+    # value_and_grad 1.26 s with 100-step chunks + remat and 0 MiB of XLA temp buffers,
+    # 1.09 s / 34 MiB with 500-step chunks alone, 1.37 s / 134 MiB unchunked
     # (experiments/bench.py (d), one run).
     remat_step: bool = False
     # Safety margins of the ``safety_violation`` metric (a smooth, differentiable warning

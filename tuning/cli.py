@@ -56,7 +56,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--checkpoint-every", type=int, default=500,
                    help="control steps per jax.checkpoint chunk (0: none)")
     p.add_argument("--remat-step", action="store_true",
-                   help="also rematerialise every step in the backward pass (least memory, ~15%% slower)")
+                   help="also rematerialise every step in the backward pass (least memory, ~15%% slower than the default chunks)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--out", required=True)
     p.set_defaults(eps=0.05)

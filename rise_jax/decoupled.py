@@ -64,21 +64,12 @@ def decoupled_form(model, params, q, qd) -> DecoupledForm:
     vertical = thrust_direction[2]  # b3^T R b3
     M_f = _blkdiag(total_mass[None, None], M_r)
     C_f = jnp.concatenate([(total_mass * model.gravity)[None], Cr_rdot])
-    B_f = jnp.block(
-        [
-            [jnp.ones((1, 1), dtype), jnp.zeros((1, 3 + n), dtype)],
-            [(S.T @ thrust_direction / vertical)[:, None], Q_tilde],
-        ]
-    )
+    coupling = S.T @ thrust_direction / vertical
+    B_f = _unit_lower_block(coupling, Q_tilde)
     # B_f = [[1, 0], [b, Q~]] => B_f^{-1} = [[1, 0], [-Q~^{-1} b, Q~^{-1}]], Q~^{-1} = blkdiag(Q^{-T}, I_n):
     # no elimination (the controller solves with B_f twice per step, and differentiates it).
     Q_tilde_inverse = _blkdiag(euler_rate_matrix_inverse(q[3:6]).T, jnp.eye(n, dtype=dtype))
-    B_f_inverse = jnp.block(
-        [
-            [jnp.ones((1, 1), dtype), jnp.zeros((1, 3 + n), dtype)],
-            [-(Q_tilde_inverse @ B_f[1:, 0])[:, None], Q_tilde_inverse],
-        ]
-    )
+    B_f_inverse = _unit_lower_block(-Q_tilde_inverse @ coupling, Q_tilde_inverse)
     com = terms.com
     com_velocity = qd[:3] - S @ qd[3:]
     return DecoupledForm(
@@ -114,6 +105,13 @@ def decoupled_accelerations(model, params, q, qd, u, delta=None):
     input_r = form.S.T @ form.thrust_direction * u[0] + form.Q_tilde @ u[1:]
     r_acc = jnp.linalg.solve(form.M_r, input_r + delta_r - form.Cr_rdot)
     return com_acc, r_acc
+
+
+def _unit_lower_block(column, block):
+    """[[1, 0], [column, block]]: the shape of B_f and of its inverse."""
+    dtype = block.dtype
+    top = jnp.concatenate([jnp.ones((1, 1), dtype), jnp.zeros((1, block.shape[1]), dtype)], axis=1)
+    return jnp.concatenate([top, jnp.concatenate([column[:, None], block], axis=1)], axis=0)
 
 
 def _blkdiag(a, b):

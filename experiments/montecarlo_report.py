@@ -24,15 +24,15 @@ import sys
 import time
 from pathlib import Path
 
-COMPARED = ("final_rms_position_error_m", "rms_position_error_m", "max_abs_position_error_m",
-            "final_rms_attitude_error_rad", "final_rms_joint_error_rad")  # fmt: skip
+COMPARED = ("final_rms_position_error_norm_m", "rms_position_error_norm_m", "max_abs_position_error_any_axis_m",
+            "final_rms_attitude_error_norm_rad", "final_rms_joint_error_norm_rad")  # fmt: skip
 
 
 def _cli_args(args, draws, out, precision) -> list[str]:
     argv = [
         "montecarlo", "--scenario", args.scenario, "--controller", args.controllers, "--draws", str(draws),
         "--uncertainty", str(args.uncertainty), "--distribution", args.distribution, "--seed", str(args.seed),
-        "--chunk", str(args.chunk), "--tol-position", str(args.tol_position), "--out", str(out),
+        "--chunk", str(args.chunk), "--tol-position", str(args.tol_position), "--out", str(out), "--force",
     ]  # fmt: skip
     if args.duration is not None:
         argv += ["--duration", str(args.duration)]
@@ -43,7 +43,7 @@ def _cli_args(args, draws, out, precision) -> list[str]:
 
 def _run_cli(argv) -> None:
     """``rise-jax montecarlo`` in a fresh process (x64 is a process-wide switch)."""
-    cmd = [sys.executable, "-m", "rise_jax.montecarlo_cli"] + argv
+    cmd = [sys.executable, "-m", "rise_jax.cli.main"] + argv
     proc = subprocess.run(cmd, check=False, cwd=Path(__file__).resolve().parents[1], env=os.environ.copy())
     if proc.returncode != 0:
         raise SystemExit(f"montecarlo_report: {' '.join(cmd)} failed with code {proc.returncode}")
@@ -95,8 +95,8 @@ def report_markdown(summary: dict, precision: dict | None, args, total_wall: flo
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, b in summary["controllers"].items():
-        final = b["metrics"]["final_rms_position_error_m"]
-        tol = b["tolerances"]["final_rms_position_error_m"]
+        final = b["metrics"]["final_rms_position_error_norm_m"]
+        tol = b["tolerances"]["final_rms_position_error_norm_m"]
         lines.append(
             f"| {name} | {b['successes']} / {b['draws']} | {100 * b['success_rate']:.1f} % | "
             f"[{100 * b['success_ci'][0]:.1f}, {100 * b['success_ci'][1]:.1f}] % | {_mm(final['median'])} mm | "
@@ -117,7 +117,7 @@ def report_markdown(summary: dict, precision: dict | None, args, total_wall: flo
         for name, c in precision.items():
             d = c["max_relative_difference"]
             lines.append(f"| {name} | {c['draws']} | {c['same_status']} | {c['same_failure_step']} | "
-                         f"{d['final_rms_position_error_m']:.1e} | {d['rms_position_error_m']:.1e} |")  # fmt: skip
+                         f"{d['final_rms_position_error_norm_m']:.1e} | {d['rms_position_error_norm_m']:.1e} |")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

@@ -11,7 +11,7 @@ Writes into DIR:
   fig2_scenario1_errors.png, fig3_scenario2_errors.png  -- e_p (CoM) and e_phi vs time
   fig4_trajectories.png                                   -- x-y path of the CoM
   metrics_table.md, metrics_table.csv                     -- one row per (scenario, run)
-  metrics.json                                            -- metrics_to_dict per run, keyed "scenario2/rise"
+  metrics.json                                            -- rise_jax.metrics.rollout_dict per run, keyed "scenario2/rise"
 
 Each controller's rollout is jitted once and reused for both scenarios (and for every
 extra RISE gain set): the scenario and the gains are pytree arguments of the same shape.
@@ -49,7 +49,7 @@ class RunSpec:
 class RunResult:
     scenario: int
     spec: RunSpec
-    metrics: dict  # metrics_to_dict
+    metrics: dict  # rise_jax.metrics.rollout_dict
     trajectory: object  # Trajectory of numpy arrays, cut at the failure step
     wall_s: float
 
@@ -121,7 +121,8 @@ def run_all(specs, settings, model, true_params, nominal_params, n_joints, log=p
     import jax
 
     from rise_jax.references import paper_scenario
-    from rise_jax.rollout import OK, make_rollout, metrics_to_dict
+    from rise_jax.metrics import rollout_dict
+    from rise_jax.rollout import OK, make_rollout
 
     compiled = {}
     results = []
@@ -135,7 +136,7 @@ def run_all(specs, settings, model, true_params, nominal_params, n_joints, log=p
             out = compiled[spec.controller](true_params, nominal_params, spec.gains, scenario)
             out = jax.device_get(jax.block_until_ready(out))
             wall = time.perf_counter() - start
-            metrics = metrics_to_dict(out.metrics)
+            metrics = rollout_dict(out.metrics, settings)
             trajectory = out.trajectory
             if int(out.metrics.status) != OK:  # the state freezes after the failure: cut it there
                 stop = int(out.metrics.failure_step) + 1

@@ -4,7 +4,8 @@ XLA:CPU executes one program on about one core: a vmapped batch of 256 closed-lo
 rollouts keeps a 2-core machine at 1.1 cores busy. Splitting the host into one JAX CPU
 device per core (``jax_num_cpu_devices``) and sharding the draw axis over a 1-D mesh of
 those devices runs the shards side by side; every lane of a vmapped batch is independent,
-so the results are the same bit for bit. Measured on the 2-core CI machine, batch 256,
+so the statuses are identical and the metrics agree to about 1e-12 relative (XLA may
+fuse a shard's arithmetic differently from the whole batch's, so not bit for bit). Measured on the 2-core CI machine, batch 256,
 f32 closed-loop RISE: 9.1e4 -> 2.1e5 steps/s (``experiments/bench.py``).
 
 ``use_cpu_cores()`` must run before JAX initialises its backends (before the first
@@ -45,8 +46,8 @@ def use_cpu_cores(count: int | None = None) -> int:
     if jax.config.jax_num_cpu_devices != -1:
         return 0
     if count is None:
-        override = os.environ.get(ENV_OVERRIDE)
-        if override is not None:
+        override = os.environ.get(ENV_OVERRIDE, "").strip()
+        if override:  # unset and empty (a script that sets it conditionally) mean the default
             if not override.strip().isdigit() or int(override) < 1:
                 raise ValueError(f"${ENV_OVERRIDE} must be a positive integer, got {override!r}")
             count = int(override)

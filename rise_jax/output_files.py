@@ -20,6 +20,8 @@ import tempfile
 from pathlib import Path
 
 LOCK_NAME = ".rise-jax.lock"
+_UMASK = os.umask(0)
+os.umask(_UMASK)  # read once: mkstemp creates 0600 files, outputs get the usual 0666 & ~umask
 RUN_MARKER = "run.json"  # written by every command: what ran, so a later run can tell
 
 
@@ -32,6 +34,7 @@ def write_bytes(path, data: bytes, fsync: bool = False) -> Path:
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             if fsync:
@@ -103,6 +106,23 @@ class OutputFolder:
         self.command, self.overwrite, self.resume = command, overwrite, resume
         self._lock: Path | None = None
 
+    def check(self) -> None:
+        """The checks that need no lock (cheap; run before any work to fail fast)."""
+        path = self.path
+        if str(path) == "":
+            raise FolderError("--out is empty; give an output folder, e.g. --out results/run1")
+        if path.exists() and not path.is_dir():
+            raise FolderError(f"--out {path} exists and is not a folder; choose another --out")
+        self._check_previous_run()
+
+    def _check_previous_run(self) -> None:
+        if (self.path / RUN_MARKER).exists() and not (self.overwrite or self.resume):
+            raise FolderError(
+                f"--out {self.path} already holds a run ({RUN_MARKER}); pass --force to overwrite it"
+                + (" or --resume to continue it" if self.command == "tune" else "")
+                + ", or choose another --out"
+            )
+
     def claim(self) -> "OutputFolder":
         path = self.path
         if str(path) == "":
@@ -116,13 +136,7 @@ class OutputFolder:
         self._take_lock()
         try:
             self._check_writable()
-            marker = path / RUN_MARKER
-            if marker.exists() and not (self.overwrite or self.resume):
-                raise FolderError(
-                    f"--out {path} already holds a run ({RUN_MARKER}); pass --force to overwrite it"
-                    + (" or --resume to continue it" if self.command == "tune" else "")
-                    + ", or choose another --out"
-                )
+            self._check_previous_run()
         except BaseException:
             self.release()
             raise

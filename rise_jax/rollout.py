@@ -6,8 +6,8 @@ steps) with the NOMINAL parameters; zero-order hold in between.
 
 A rollout is a pure function ``run(true_params, nominal_params, gains, scenario)``, so
 Monte Carlo vmaps it over parameter draws and the tuner differentiates it w.r.t. gains.
-Failure (NaN/Inf, |roll| or |pitch| >= pi/2 -- Assumption 1 --, T <= 0 -- Assumption 2)
-is detected inside the scan: the state freezes at the last good step and the result
+Failure (NaN/Inf, |roll| or |pitch| >= pi/2 -- Assumption 1 --, T <= 0 -- Assumption 2 --,
+or a true-CoM error norm above ``SimSettings.max_position_error``) is detected inside the scan: the state freezes at the last good step and the result
 carries a status code and the step of failure; nothing raises inside jit.
 """
 
@@ -25,8 +25,8 @@ from rise_jax.decoupled import decoupled_form
 from rise_jax.dynamics import plant_accelerations
 from rise_jax.kinematics import system_com
 
-STATUS_NAMES = ("ok", "nan", "attitude-limit", "nonpositive-thrust")
-OK, NAN, ATTITUDE_LIMIT, NONPOSITIVE_THRUST = range(4)
+STATUS_NAMES = ("ok", "nan", "attitude-limit", "nonpositive-thrust", "tracking-lost")
+OK, NAN, ATTITUDE_LIMIT, NONPOSITIVE_THRUST, TRACKING_LOST = range(5)
 
 
 @dataclass(frozen=True)
@@ -63,22 +63,39 @@ class SimSettings:
     # +-30 % per-body draws, saturation on) and inside the ~0.1 s run-up of every failure.
     thrust_margin: float = 0.25
     tilt_margin: float = 0.4
+    # m: a rollout whose true-CoM error norm exceeds this has lost the reference (status
+    # "tracking-lost"); inf switches the check off.
+    max_position_error: float = 2.0
 
     def __post_init__(self):
-        if not self.dt > 0 or not self.duration > 0:
-            raise ValueError("dt and duration must be positive")
+        for name in ("dt", "duration"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite positive number of seconds, got {value}")
+        if not self.final_window > 0:
+            raise ValueError(f"final_window must be positive, got {self.final_window}")
         if int(self.control_every) != self.control_every or self.control_every < 1:
             raise ValueError(f"control_every must be a positive integer, got {self.control_every}")
         if self.n_steps < 1:
-            raise ValueError(f"duration {self.duration} s is shorter than one control period")
-        if self.noise_q < 0 or self.noise_qd < 0:
-            raise ValueError("measurement noise levels must be >= 0")
+            raise ValueError(
+                f"duration {self.duration} s is shorter than one control period "
+                f"({self.control_period:g} s = dt x control_every); lengthen the duration or shorten the period"
+            )
+        if self.n_steps > 100_000_000:
+            raise ValueError(f"{self.n_steps} control steps is too many; use a longer dt or a shorter duration")
+        if not (0 <= self.noise_q < math.inf and 0 <= self.noise_qd < math.inf):
+            raise ValueError("measurement noise levels must be finite and >= 0")
+        if not self.max_position_error > 0:
+            raise ValueError(f"max_position_error must be positive (inf: no bound), got {self.max_position_error}")
         if int(self.checkpoint_every) != self.checkpoint_every or self.checkpoint_every < 0:
             raise ValueError(f"checkpoint_every must be a non-negative integer, got {self.checkpoint_every}")
         if not self.thrust_margin > 0 or not 0 < self.tilt_margin < math.pi / 2:
             raise ValueError("thrust_margin must be > 0 and tilt_margin in (0, pi/2)")
-        if not math.isclose(self.control.dt, self.control_period, rel_tol=1e-9):
-            object.__setattr__(self, "control", _replace(self.control, dt=self.control_period))
+
+    @property
+    def controller_settings(self) -> ControlSettings:
+        """The controller's settings with its period set to this rollout's control period."""
+        return _replace(self.control, dt=self.control_period)
 
     @property
     def control_period(self) -> float:
@@ -122,6 +139,12 @@ class Metrics(NamedTuple):
     # [relu(T_m - T) / T_m, relu(|roll| - a_m) / (pi/2 - a_m), relu(|pitch| - a_m) / (pi/2 - a_m)]^2
     safety_violation: jnp.ndarray  # (3,)
     completed_fraction: jnp.ndarray  # () fraction of the horizon simulated before a failure (1: none)
+    # The controller tracks its own CoM estimate p_hat_c (nominal parameters, measured q):
+    # p_hat_c - p_d is the error gains can reduce; p_c - p_hat_c is an offset set by the
+    # plant's parameters and the arm's pose that no gain removes.
+    rms_com_estimate_error: jnp.ndarray  # (3,) m, p_hat_c - p_d
+    final_rms_com_estimate_error: jnp.ndarray  # (3,) over the final window
+    final_rms_com_offset: jnp.ndarray  # (3,) m, p_c - p_hat_c over the final window
 
 
 class Trajectory(NamedTuple):
@@ -154,6 +177,8 @@ class _Sums(NamedTuple):
     min_thrust: jnp.ndarray
     max_thrust: jnp.ndarray
     safety: jnp.ndarray  # (3,) sum of the squared normalised margin excursions
+    estimate_squares: jnp.ndarray  # (6,) [p_hat_c - p_d, p_c - p_hat_c]^2
+    final_estimate_squares: jnp.ndarray  # (6,)
 
 
 def initial_state(model, params, scenario, t0=0.0):
@@ -181,7 +206,7 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
     Not jitted (jit or vmap it at the call site). ``key`` seeds the measurement noise
     (``settings.noise_q`` / ``noise_qd``); it is ignored when both are 0.
     """
-    ctrl = make_controller(controller, model, settings.control)
+    ctrl = make_controller(controller, model, settings.controller_settings)
     dt, substeps, period = settings.dt, settings.control_every, settings.control_period
     n_steps = settings.n_steps
     final_start = settings.duration - settings.final_window
@@ -240,7 +265,10 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             min_thrust=jnp.full((), jnp.inf, dtype),
             max_thrust=jnp.full((), -jnp.inf, dtype),
             safety=jnp.zeros(3, dtype),
+            estimate_squares=jnp.zeros(6, dtype),
+            final_estimate_squares=jnp.zeros(6, dtype),
         )
+        bound = settings.max_position_error
         carry0 = (q0, qd0, cstate0, jnp.int32(OK), jnp.int32(-1), sums0)
 
         def measure(q, qd, k):
@@ -267,8 +295,14 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
                 [com - com_d, q[:3] - com_d, q[3:6] - log.q_f_desired[1:4], q[6:] - log.q_f_desired[4:]]
             )
 
+            com_hat = log.com_estimate
+            err_hat = jnp.concatenate([com_hat - com_d, com - com_hat])
+
             ok = (status == OK) & (k < n_steps)
             new_status = _failure_code(q_next, qd_next, u)
+            if math.isfinite(bound):
+                lost = jnp.sum(err[:3] ** 2) > bound**2
+                new_status = jnp.where((new_status == OK) & lost, TRACKING_LOST, new_status).astype(jnp.int32)
             failing = ok & (new_status != OK)
             live = ok & ~failing
             weight = live.astype(dtype)
@@ -279,6 +313,7 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             # so a NaN of a dead step cannot leak into the sum.
             excursion = _margin_excursion(u[0], q[3:5], thrust_margin, settings.tilt_margin)
             safety = jnp.where(ok & jnp.all(jnp.isfinite(excursion)), sums.safety + excursion**2, sums.safety)
+            commanded = ok & jnp.isfinite(u[0])
             sums = _Sums(
                 effort=sums.effort + weight * (u - hover) ** 2,
                 peak_input=jnp.where(live, jnp.maximum(sums.peak_input, jnp.abs(u)), sums.peak_input),
@@ -290,9 +325,12 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
                 max_abs_position=jnp.where(
                     live, jnp.maximum(sums.max_abs_position, jnp.abs(err[:3])), sums.max_abs_position
                 ),
-                min_thrust=jnp.where(live, jnp.minimum(sums.min_thrust, u[0]), sums.min_thrust),
-                max_thrust=jnp.where(live, jnp.maximum(sums.max_thrust, u[0]), sums.max_thrust),
+                # The failing step's command counts: a non-positive thrust is the failure.
+                min_thrust=jnp.where(commanded, jnp.minimum(sums.min_thrust, u[0]), sums.min_thrust),
+                max_thrust=jnp.where(commanded, jnp.maximum(sums.max_thrust, u[0]), sums.max_thrust),
                 safety=safety,
+                estimate_squares=sums.estimate_squares + weight * err_hat**2,
+                final_estimate_squares=sums.final_estimate_squares + in_final * err_hat**2,
             )
             keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(live, a, b), new, old)  # noqa: E731
             q_out, qd_out = keep(q_next, q), keep(qd_next, qd)
@@ -342,6 +380,8 @@ def _failure_code(q, qd, u):
 def _metrics(sums: _Sums, status, fail_step, n, period, n_steps) -> Metrics:
     rms = jnp.sqrt(sums.squares / jnp.maximum(sums.count, 1.0))
     final = jnp.sqrt(sums.final_squares / jnp.maximum(sums.final_count, 1.0))
+    estimate = jnp.sqrt(sums.estimate_squares / jnp.maximum(sums.count, 1.0))
+    final_estimate = jnp.sqrt(sums.final_estimate_squares / jnp.maximum(sums.final_count, 1.0))
     parts = lambda v: (v[:3], v[3:6], v[6:9], v[9 : 9 + n])  # noqa: E731
     cost = period * (jnp.sum(sums.squares[:3]) + jnp.sum(sums.squares[6:]))
     return Metrics(
@@ -350,9 +390,9 @@ def _metrics(sums: _Sums, status, fail_step, n, period, n_steps) -> Metrics:
         *parts(rms),
         *parts(final),
         sums.max_abs_position,
-        # No live step (a failure at step 0): no thrust was applied, so NaN, not +-inf.
-        jnp.where(sums.count > 0, sums.min_thrust, jnp.nan),
-        jnp.where(sums.count > 0, sums.max_thrust, jnp.nan),
+        # No finite command at all (NaN at step 0): NaN, not +-inf.
+        jnp.where(jnp.isfinite(sums.min_thrust), sums.min_thrust, jnp.nan),
+        jnp.where(jnp.isfinite(sums.max_thrust), sums.max_thrust, jnp.nan),
         cost,
         period * sums.squares,
         period * sums.effort,
@@ -360,38 +400,11 @@ def _metrics(sums: _Sums, status, fail_step, n, period, n_steps) -> Metrics:
         period * sums.saturated,
         period * sums.safety,
         sums.count / n_steps,
+        estimate[:3],
+        final_estimate[:3],
+        final_estimate[3:],
     )
 
 
 def status_name(code) -> str:
     return STATUS_NAMES[int(code)]
-
-
-def metrics_to_dict(metrics: Metrics) -> dict:
-    """metrics.json schema (README, "Outputs"): plain floats and lists, units in the names."""
-    import numpy as np
-
-    def number(v):
-        """A JSON number, or null where no value exists (NaN: e.g. thrust after a step-0 failure)."""
-        v = float(v)
-        return v if math.isfinite(v) else None
-
-    def vec(x):
-        return [number(v) for v in np.asarray(x).ravel()]
-
-    return {
-        "status": status_name(metrics.status),
-        "failure_step": int(metrics.failure_step),
-        "rms_position_error_m": vec(metrics.rms_position_error),
-        "rms_base_position_error_m": vec(metrics.rms_base_position_error),
-        "rms_attitude_error_rad": vec(metrics.rms_attitude_error),
-        "rms_joint_error_rad": vec(metrics.rms_joint_error),
-        "final_rms_position_error_m": vec(metrics.final_rms_position_error),
-        "final_rms_base_position_error_m": vec(metrics.final_rms_base_position_error),
-        "final_rms_attitude_error_rad": vec(metrics.final_rms_attitude_error),
-        "final_rms_joint_error_rad": vec(metrics.final_rms_joint_error),
-        "max_abs_position_error_m": vec(metrics.max_abs_position_error),
-        "min_thrust_N": number(metrics.min_thrust),
-        "max_thrust_N": number(metrics.max_thrust),
-        "tracking_cost": number(metrics.tracking_cost),
-    }

@@ -1,0 +1,129 @@
+"""``rise-jax check-gains``: Lemma 2 / Theorem 2 gain conditions for a scenario and uncertainty set.
+
+Writes check.json (per channel: gains, sups of |N_d| and |N_d'|, required Lambda_3,
+margin, pass/fail; and the settings) and nd.png (|N_d,i(t)| of each channel's worst draw
+against Lambda_3,i and the required bound), and prints the table. Exit code 0 whether or
+not the conditions hold (it is a report); 2 on bad input. N_d depends only on the
+reference and the plant, so the rollout flags (dt, sign, filter) do not apply here.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rise_jax.cli import common
+from rise_jax.output_files import write_figure, write_json
+from rise_jax.theory import check_conditions, nd_for_draws
+from rise_jax.uncertainty import sample_draws
+
+
+def add_arguments(p) -> None:
+    common.add_problem_flags(p)
+    common.add_sampling_flags(p, draws_default=32)
+    p.add_argument("--gains", default=None, help="RISE gains JSON (default: Table I)")
+    p.add_argument("--time-step", type=common.positive_float, default=0.01, help="s, spacing of the time grid")
+    common.add_output_flags(p)
+
+
+def prepare(args):
+    model, nominal, scenario, duration = common.load_problem(args)
+    duration = args.duration or duration
+    gains = common.load_gains(args, "rise", model.n_joints)
+    spec = common.uncertainty_spec(args)
+    if args.time_step > duration:
+        raise common.UsageError(f"--time-step {args.time_step} is longer than the duration {duration} s")
+    n_times = int(duration / args.time_step) + 1
+    if n_times > 1_000_000:
+        raise common.UsageError(f"--time-step {args.time_step} gives {n_times} times; use a coarser grid")
+
+    def work(out: Path) -> int:
+        draws = sample_draws(jax.random.PRNGKey(args.seed), nominal, scenario.disturbance, spec, jnp.arange(args.draws))
+        times = np.arange(0.0, duration + 0.5 * args.time_step, args.time_step)
+        common.say("compiling…")
+        start = time.perf_counter()
+        n_d, n_d_dot = jax.block_until_ready(nd_for_draws(model, nominal, scenario.reference, draws, times))
+        wall = time.perf_counter() - start
+        n_d, n_d_dot = np.asarray(n_d), np.asarray(n_d_dot)
+        if not (np.all(np.isfinite(n_d)) and np.all(np.isfinite(n_d_dot))):
+            raise common.UsageError("N_d is not finite on this trajectory (roll/pitch at the Euler singularity?)")
+        checks = check_conditions(gains, n_d, n_d_dot, model.n_joints)
+        doc = {
+            "channels": [dict(c._asdict(), passed=c.passed) for c in checks],
+            "all_passed": all(c.passed for c in checks),
+            "failed": [f"{c.subsystem}:{c.channel}" for c in checks if not c.passed],
+            "gains_file": args.gains,
+            "scenario": args.scenario,
+            "disturbance": not args.no_disturbance,
+            "uncertainty": {"distribution": spec.distribution, "magnitude": spec.magnitude, "com_offset": spec.com_offset},
+            "draws": args.draws,
+            "seed": args.seed,
+            "duration_s": duration,
+            "time_step_s": args.time_step,
+            "wall_time_s": wall,
+            "definition": "N_d = d/dt[(m_d - m_hat_d) q_d'' + f_d - f_hat_d]; required Lambda_3 = max over draws of "
+            "sup_t|N_d| + sup_t|N_d'| / Lambda_2 (Lemma 2); theorem2: 2 Lambda_2 > 1",
+        }
+        write_json(out / "check.json", doc)
+        plot_nd(times, n_d, checks, out / "nd.png", title=f"scenario {args.scenario}, {spec.distribution} {spec.magnitude}")
+        print(format_table(checks))
+        print(f"{sum(c.passed for c in checks)}/{len(checks)} channels meet all conditions; {args.draws} draws, "
+              f"{len(times)} times, {wall:.1f} s -> {out}")  # fmt: skip
+        return 0
+
+    return work
+
+
+def format_table(checks) -> str:
+    head = (f"{'channel':<10} {'Lambda2':>8} {'Lambda3':>9} {'sup|Nd|':>9} {'sup|Nd.|':>9} {'required':>9} "
+            f"{'margin':>9}  lemma2 thm2 pos")  # fmt: skip
+    rows = [head]
+    for c in checks:
+        flags = " ".join("pass" if f else "FAIL" for f in (c.lemma2, c.theorem2, c.positive))
+        rows.append(
+            f"{c.subsystem + ':' + c.channel:<10} {c.lambda2:>8.3g} {c.lambda3:>9.4g} {c.sup_nd:>9.4g} "
+            f"{c.sup_nd_dot:>9.4g} {c.required_lambda3:>9.4g} {c.margin:>+9.3g}  {flags}"
+        )
+    return "\n".join(rows)
+
+
+def plot_nd(times, n_d, checks, png: Path, title: str = "") -> None:
+    """|N_d,i(t)| of each channel's worst draw with Lambda_3,i and the Lemma 2 bound."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = 4
+    rows = -(-len(checks) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), sharex=True, squeeze=False)
+    for k, (ax, c) in enumerate(zip(axes.flat, checks)):
+        floor = 1e-4 * max(c.lambda3, c.required_lambda3)  # log axis: |N_d| ~ 0 drawn at the floor
+        worst = np.maximum(np.abs(n_d[c.worst_draw, :, k]), floor)
+        ax.semilogy(times, worst, color="C0", lw=1, label="|N_d| (worst draw)")
+        ax.axhline(c.lambda3, color="C2" if c.lemma2 else "C3", lw=1.5, label="Lambda_3")
+        ax.axhline(max(c.required_lambda3, floor), color="k", ls="--", lw=1, label="required (Lemma 2)")
+        ax.set_title(f"{c.subsystem}:{c.channel} (Lemma 2 {'pass' if c.lemma2 else 'FAIL'})", fontsize=9)
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(checks):]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)", fontsize=8)
+    axes.flat[0].legend(fontsize=6)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    write_figure(png, fig, dpi=110)
+    plt.close(fig)
+
+
+COMMAND = common.Command(
+    name="check-gains",
+    help="evaluate Lemma 2 / Theorem 2 gain conditions over uncertainty draws -> check.json, nd.png",
+    description=__doc__,
+    add_arguments=add_arguments,
+    prepare=prepare,
+)

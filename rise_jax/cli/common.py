@@ -1,0 +1,253 @@
+"""What every ``rise-jax`` subcommand shares: the command record, flag groups defined once,
+value checks, and the problem loader.
+
+A subcommand registers only the flag groups it uses, so no command accepts a flag it
+ignores. Every numeric flag is checked by its argparse type (finite, in range) before any
+work starts; errors found after parsing are :class:`UsageError` (one line, exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Callable
+from dataclasses import replace
+from typing import NamedTuple
+
+import jax
+
+from rise_jax.controllers import ControlSettings
+from rise_jax.gains import theorem2_violations
+from rise_jax.problem import check_settings_horizon, resolve_gains
+from rise_jax.problem import load_problem as resolve_problem
+from rise_jax.rollout import SimSettings
+from rise_jax.uncertainty import UncertaintySpec
+
+CONTROLLERS = ("rise", "dob", "asmc")
+DISTRIBUTIONS = ("uniform", "normal", "scale")
+
+
+class UsageError(Exception):
+    """Bad input found after parsing (files, values); reported as one line, exit 2."""
+
+
+class Command(NamedTuple):
+    """A subcommand, registered through the ``rise_jax.commands`` entry-point group.
+
+    ``prepare(args)`` validates and loads everything cheap (files, settings) and returns
+    ``work(out)``, which does the run into the claimed output folder and returns the exit
+    code. Nothing compiles before ``work``.
+    """
+
+    name: str
+    help: str
+    description: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    prepare: Callable[[argparse.Namespace], Callable]
+
+
+# --- value checks (argparse types: a bad value is a one-line usage error) ------------------
+
+
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return value
+
+
+def finite_float(text: str) -> float:
+    return _number(text)
+
+
+def positive_float(text: str) -> float:
+    value = _number(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def nonnegative_float(text: str) -> float:
+    value = _number(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def positive_or_inf(text: str) -> float:
+    """A bound that may be switched off with ``inf``."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0 (inf: no bound), got {text}")
+    return value
+
+
+def fraction_open(text: str) -> float:
+    value = _number(text)
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"must be strictly between 0 and 1, got {text}")
+    return value
+
+
+def unit_interval(text: str) -> float:
+    value = _number(text)
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    if value > 10**9:
+        raise argparse.ArgumentTypeError(f"must be at most 1e9, got {text}")
+    return value
+
+
+def nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if not 0 <= value <= 2**31 - 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 2^31 - 1], got {text}")
+    return value
+
+
+# --- flag groups -------------------------------------------------------------------------
+
+
+def add_problem_flags(p: argparse.ArgumentParser) -> None:
+    """What is simulated: scenario, model, disturbance, horizon, precision."""
+    p.add_argument("--scenario", default="2", help="1 (regulation), 2 (circle) or a scenario TOML file")
+    p.add_argument("--model", default=None, help="model TOML file (default: the paper's arm)")
+    p.add_argument("--no-disturbance", action="store_true", help="drop the scenario's disturbance")
+    p.add_argument("--duration", type=positive_float, default=None, help="s (default: the scenario file's, else 15)")
+    p.add_argument("--float32", action="store_true", help="simulate in float32 (default float64)")
+
+
+def add_rollout_flags(p: argparse.ArgumentParser) -> None:
+    """How the closed loop is integrated and judged."""
+    p.add_argument("--dt", type=positive_float, default=1e-3, help="plant RK4 step, s")
+    p.add_argument("--control-every", type=positive_int, default=1, help="plant steps per control period")
+    p.add_argument("--filter-wn", type=positive_float, default=100.0, help="roll/pitch command filter wn, rad/s")
+    p.add_argument(
+        "--attitude-reference", choices=("auto", "filtered", "raw"), default="auto",
+        help="desired roll/pitch: eq. (9) directly (raw), the command filter's output, or the controller's choice",
+    )  # fmt: skip
+    p.add_argument(
+        "--max-position-error", type=positive_or_inf, default=2.0,
+        help="m: a CoM error norm above this ends the rollout with status tracking-lost (inf: no bound)",
+    )  # fmt: skip
+
+
+def add_sign_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sign", choices=("exact", "smooth"), default="exact", help="sign function of the robust terms")
+    p.add_argument("--eps", type=positive_float, default=1e-2, help="width of the smooth sign tanh(x/eps)")
+
+
+def add_sampling_flags(p: argparse.ArgumentParser, draws_default: int | None) -> None:
+    """Uncertainty draws (montecarlo, tune, check-gains)."""
+    if draws_default is None:
+        p.add_argument("--draws", type=positive_int, required=True, help="number of uncertainty draws")
+    else:
+        p.add_argument("--draws", type=positive_int, default=draws_default, help="number of uncertainty draws")
+    p.add_argument(
+        "--uncertainty", type=nonnegative_float, default=0.3,
+        help="size x of the relative mass/inertia errors: uniform half-width, normal sigma, "
+        "or the fixed error of --distribution scale (0.3 = the paper's x1.3)",
+    )  # fmt: skip
+    p.add_argument("--distribution", choices=DISTRIBUTIONS, default="uniform", help="how the errors are drawn")
+    p.add_argument("--com-offset", type=nonnegative_float, default=0.0, help="m, link CoM offset size per axis")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="draw i uses fold_in(PRNGKey(seed), i)")
+
+
+def add_output_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="output folder (created; locked while the run uses it)")
+    p.add_argument("--force", action="store_true", help="overwrite an output folder that holds a previous run")
+    p.add_argument(
+        "--no-cache", action="store_true",
+        help="do not use the persistent compilation cache (also: RISE_JAX_NO_CACHE=1)",
+    )  # fmt: skip
+
+
+# --- loading -------------------------------------------------------------------------------
+
+
+def usage(fn: Callable, *args, **kwargs):
+    """Call ``fn``; a ValueError (the library's bad-input error) becomes a UsageError."""
+    try:
+        return fn(*args, **kwargs)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def configure_precision(args) -> None:
+    jax.config.update("jax_enable_x64", not args.float32)
+
+
+def load_problem(args):
+    """(model, nominal, scenario, duration) from the problem flags; UsageError on bad input."""
+    configure_precision(args)
+    return usage(resolve_problem, args.model, args.scenario, disturbance=not args.no_disturbance)
+
+
+def load_gains(args, controller: str, n_joints: int, path=None):
+    return usage(resolve_gains, controller, path if path is not None else args.gains, n_joints)
+
+
+def rollout_settings(args, duration: float, **overrides):
+    """SimSettings from the rollout (and, where registered, sign) flags."""
+    def build():
+        control = ControlSettings(
+            sign=getattr(args, "sign", "exact"),
+            sign_eps=getattr(args, "eps", 1e-2),
+            filter_wn=args.filter_wn,
+            attitude_reference=args.attitude_reference,
+        )
+        settings = SimSettings(
+            duration=args.duration or duration,
+            dt=args.dt,
+            control_every=args.control_every,
+            control=control,
+            max_position_error=args.max_position_error,
+        )
+        settings = replace(settings, **overrides)
+        check_settings_horizon(settings)
+        return settings
+
+    return usage(build)
+
+
+def uncertainty_spec(args, **extra):
+    flags = {"magnitude": "--uncertainty", "com_offset": "--com-offset"}
+    values = {"magnitude": args.uncertainty, "com_offset": args.com_offset, **extra}
+    for name, value in values.items():
+        try:
+            UncertaintySpec(args.distribution, **{name: value})
+        except ValueError as exc:
+            flag = flags.get(name, "--" + name.replace("_", "-"))
+            raise UsageError(f"{flag} {value}: {exc}") from None
+    return UncertaintySpec(args.distribution, **values)
+
+
+def warn_theorem2(controller: str, gains: dict, n_joints: int) -> None:
+    violations = theorem2_violations(controller, gains, n_joints)
+    if violations:
+        print(f"warning: gains violate Theorem 2's 2*Lambda_2 > 1 on {', '.join(violations)}", file=sys.stderr)
+
+
+def say(message: str) -> None:
+    """A progress line on stderr (results go to stdout)."""
+    print(message, file=sys.stderr, flush=True)

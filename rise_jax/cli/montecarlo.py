@@ -1,0 +1,181 @@
+"""``rise-jax montecarlo``: robustness of one or more controllers over uncertainty draws.
+
+Writes summary.json, draws.csv and final_rms_error.png (one histogram panel per
+controller). Every controller sees the same draws (same seed -> same plants). Progress:
+one line per chunk on stderr.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from rise_jax import metrics as schema
+from rise_jax.cli import common
+from rise_jax.montecarlo import draw_mesh, run_montecarlo
+from rise_jax.montecarlo_report import settings_dict, summarize_result, write_report
+
+# tolerance flag -> per-draw metric (rise_jax.metrics.SCALAR_METRICS)
+TOLERANCES = {
+    "tol_position": "final_rms_position_error_norm_m",
+    "tol_estimate": "final_rms_com_estimate_error_norm_m",
+    "tol_max_position": "max_abs_position_error_any_axis_m",
+    "tol_attitude": "final_rms_attitude_error_norm_rad",
+    "tol_joint": "final_rms_joint_error_norm_rad",
+}
+
+
+def add_arguments(p) -> None:
+    common.add_problem_flags(p)
+    common.add_rollout_flags(p)
+    common.add_sign_flags(p)
+    common.add_sampling_flags(p, draws_default=None)
+    p.add_argument("--controller", default="rise", help="rise, dob, asmc or a comma list (rise,dob,asmc)")
+    p.add_argument("--gains", default=None, help="gains JSON, one per controller (comma list, same order)")
+    p.add_argument("--chunk", type=common.positive_int, default=64, help="draws per compiled batch (memory bound)")
+    p.add_argument("--disturbance-amplitude", type=common.nonnegative_float, default=0.0,
+                   help="relative disturbance amplitude error")  # fmt: skip
+    p.add_argument("--disturbance-phase", type=common.nonnegative_float, default=0.0,
+                   help="rad, disturbance phase shift size")  # fmt: skip
+    p.add_argument("--tol-position", type=common.nonnegative_float, default=None,
+                   help="m, tolerance on the final-window RMS true-CoM error norm")  # fmt: skip
+    p.add_argument("--tol-estimate", type=common.nonnegative_float, default=None,
+                   help="m, tolerance on the final-window RMS estimated-CoM error norm")  # fmt: skip
+    p.add_argument("--tol-max-position", type=common.nonnegative_float, default=None,
+                   help="m, tolerance on the max |CoM error| over axes and time")  # fmt: skip
+    p.add_argument("--tol-attitude", type=common.nonnegative_float, default=None,
+                   help="rad, tolerance on the final-window RMS attitude error norm")  # fmt: skip
+    p.add_argument("--tol-joint", type=common.nonnegative_float, default=None,
+                   help="rad, tolerance on the final-window RMS joint error norm")  # fmt: skip
+    p.add_argument("--confidence", type=common.fraction_open, default=0.95,
+                   help="level of the Clopper-Pearson intervals")  # fmt: skip
+    common.add_output_flags(p)
+
+
+def _controllers(text: str) -> list[str]:
+    names = [c.strip() for c in text.split(",")]
+    for c in names:
+        if c not in common.CONTROLLERS:
+            raise common.UsageError(f"unknown controller {c!r} in --controller; choose from {', '.join(common.CONTROLLERS)}")
+    if len(set(names)) != len(names):
+        raise common.UsageError(f"--controller lists a controller twice: {text}")
+    return names
+
+
+def _gains_files(text, controllers) -> list:
+    if text is None:
+        return [None] * len(controllers)
+    files = [f.strip() for f in text.split(",")]
+    if len(files) != len(controllers):
+        raise common.UsageError(
+            f"--gains gives {len(files)} file(s) for {len(controllers)} controller(s); give one per controller, "
+            "comma-separated in --controller order"
+        )
+    return files
+
+
+def prepare(args):
+    controllers = _controllers(args.controller)
+    files = _gains_files(args.gains, controllers)
+    spec = common.uncertainty_spec(
+        args, disturbance_amplitude=args.disturbance_amplitude, disturbance_phase=args.disturbance_phase
+    )
+    tolerances = {m: getattr(args, a) for a, m in TOLERANCES.items() if getattr(args, a) is not None}
+    model, nominal, scenario, duration = common.load_problem(args)
+    settings = common.rollout_settings(args, duration, record=False)
+    gains = {}
+    for controller, path in zip(controllers, files):  # every input resolved before any compile
+        gains[controller] = common.load_gains(args, controller, model.n_joints, path=path)
+        common.warn_theorem2(controller, gains[controller], model.n_joints)
+
+    def work(out: Path) -> int:
+        key = jax.random.PRNGKey(args.seed)
+        mesh = draw_mesh()
+        results = []
+        for controller in controllers:
+            common.say(f"{controller}: compiling…")
+            results.append(run_montecarlo(
+                model, controller, nominal, gains[controller], scenario, spec, key, args.draws, settings,
+                chunk=args.chunk, mesh=mesh, on_chunk=_progress(controller),
+            ))  # fmt: skip
+        summary = build_summary(args, spec, tolerances, results, settings, gains)
+        if jax.process_index() == 0:
+            title = f"scenario {args.scenario}, {spec.distribution} {spec.magnitude:g}, {args.draws} draws"
+            write_report(out, summary, results, model, settings, spec.randomises_disturbance,
+                         tolerance=tolerances.get(schema.TRUE_ERROR), title=title)  # fmt: skip
+        for name, block in summary["controllers"].items():
+            stats = block["metrics"]
+            low, high = block["success_ci"]
+            print(
+                f"{name}: {block['successes']}/{block['draws']} ok ({100 * block['success_rate']:.1f} %, "
+                f"{100 * block['confidence']:.0f} % CI [{100 * low:.1f}, {100 * high:.1f}] %); final-window RMS CoM "
+                f"error median: estimated (controllable) {schema.format_mm(stats[schema.HEADLINE]['median'])}, "
+                f"true {schema.format_mm(stats[schema.TRUE_ERROR]['median'])}, offset floor "
+                f"{schema.format_mm(stats[schema.FLOOR]['median'])}; {block['draws_per_second']:.2f} draws/s, "
+                f"wall {block['wall_time_s']:.0f} s"
+            )
+        print(f"-> {out}")
+        return 0
+
+    return work
+
+
+def _progress(controller):
+    if jax.process_index() != 0:  # multi-host: one progress line per chunk, not one per process
+        return None
+
+    def show(p):
+        rate = p.done / max(p.elapsed_s - p.compile_s, 1e-9)
+        eta = (p.total - p.done) / rate if rate > 0 else float("nan")
+        common.say(
+            f"{controller}: chunk {p.chunk}/{p.n_chunks}, {p.done}/{p.total} draws, {p.ok} ok, "
+            f"{rate:.2f} draws/s, elapsed {p.elapsed_s:.0f} s (compile {p.compile_s:.0f} s), ETA {eta:.0f} s"
+        )
+
+    return show
+
+
+def build_summary(args, spec, tolerances, results, settings, gains) -> dict:
+    """summary.json: shared settings, one block per controller (a single one also at top level).
+
+    Every block records the gains it ran with, so a summary can be reproduced after the
+    shipped gains files or defaults change.
+    """
+    blocks = {r.controller: summarize_result(r, settings, tolerances, args.confidence) for r in results}
+    for name, values in gains.items():
+        blocks[name]["gains"] = {k: np.asarray(v, np.float64).tolist() for k, v in values.items()}
+    summary = {
+        "draws": args.draws,
+        "confidence": args.confidence,
+        "settings": {
+            "scenario": args.scenario,
+            "model": args.model or "paper",
+            "controllers": [r.controller for r in results],
+            "gains": args.gains,
+            "uncertainty": dataclasses.asdict(spec),
+            "seed": args.seed,
+            "key": f"fold_in(PRNGKey({args.seed}), draw)",
+            "chunk": args.chunk,
+            **settings_dict(settings),
+            "disturbance": not args.no_disturbance,
+            "dtype": "float32" if args.float32 else "float64",
+            "devices": [str(d) for d in jax.devices()],
+            "tolerances": tolerances,
+        },
+        "controllers": blocks,
+    }
+    if len(blocks) == 1:
+        summary.update(next(iter(blocks.values())))
+    return summary
+
+
+COMMAND = common.Command(
+    name="montecarlo",
+    help="uncertainty draws -> summary.json, draws.csv, histogram",
+    description=__doc__,
+    add_arguments=add_arguments,
+    prepare=prepare,
+)

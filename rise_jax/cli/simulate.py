@@ -1,0 +1,83 @@
+"""``rise-jax simulate``: one closed-loop rollout -> metrics.json, trajectory.npz, errors.png.
+
+The true plant is the nominal one with masses and inertias scaled by (1 + --scale);
+the controller always uses the nominal parameters.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from rise_jax.cli import common
+from rise_jax.metrics import format_mm, rollout_dict
+from rise_jax.output_files import write_json, write_npz
+from rise_jax.plots import plot_tracking_errors
+from rise_jax.rollout import make_rollout
+from rise_jax.uncertainty import scale_params
+
+
+def add_arguments(p) -> None:
+    common.add_problem_flags(p)
+    common.add_rollout_flags(p)
+    common.add_sign_flags(p)
+    p.add_argument("--controller", choices=common.CONTROLLERS, default="rise", help="which controller")
+    p.add_argument("--gains", default=None, help="gains JSON (default: the controller's shipped gains)")
+    p.add_argument(
+        "--scale", type=common.finite_float, default=0.0,
+        help="true masses and inertias = (1 + x) x nominal (0.3: the paper's x1.3 plant)",
+    )  # fmt: skip
+    common.add_output_flags(p)
+
+
+def prepare(args):
+    if not 1.0 + args.scale > 0:
+        raise common.UsageError(f"--scale {args.scale} makes masses non-positive; use a value > -1")
+    model, nominal, scenario, duration = common.load_problem(args)
+    gains = common.load_gains(args, args.controller, model.n_joints)
+    settings = common.rollout_settings(args, duration)
+    common.warn_theorem2(args.controller, gains, model.n_joints)
+    true_params = scale_params(nominal, 1.0 + args.scale)
+    if not all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(true_params)):
+        raise common.UsageError(f"--scale {args.scale} makes masses or inertias overflow; use a smaller value")
+
+    def work(out: Path) -> int:
+        run = jax.jit(make_rollout(model, args.controller, settings))
+        common.say("compiling…")
+        start = time.perf_counter()
+        compiled = run.lower(true_params, nominal, gains, scenario).compile()
+        compile_s = time.perf_counter() - start
+        start = time.perf_counter()
+        result = jax.block_until_ready(compiled(true_params, nominal, gains, scenario))
+        wall = time.perf_counter() - start
+        metrics = rollout_dict(result.metrics, settings)
+        metrics.update(controller=args.controller, scale=args.scale, compile_time_s=compile_s, wall_time_s=wall)
+        write_json(out / "metrics.json", metrics)
+        write_npz(out / "trajectory.npz", {k: np.asarray(v) for k, v in result.trajectory._asdict().items()})
+        plot_tracking_errors({args.controller: result.trajectory}, out / "errors.png",
+                             title=f"{args.controller}, scenario {args.scenario}")  # fmt: skip
+        window = min(settings.final_window, settings.duration)
+        if metrics["status"] != "ok":
+            print(f"simulation failed: {metrics['status']} at control step {metrics['failure_step']} "
+                  f"(t = {metrics['failure_time_s']:.3f} s)")  # fmt: skip
+        print(
+            f"{args.controller}: status {metrics['status']}; RMS CoM error over the final {window:g} s: "
+            f"estimated CoM (controllable) {format_mm(metrics['final_rms_com_estimate_error_m'])}, "
+            f"true CoM {format_mm(metrics['final_rms_position_error_m'])}; "
+            f"compile {compile_s:.1f} s, run {wall:.2f} s -> {out}"
+        )
+        return 0
+
+    return work
+
+
+COMMAND = common.Command(
+    name="simulate",
+    help="one closed-loop rollout -> metrics.json, trajectory.npz, errors.png",
+    description=__doc__,
+    add_arguments=add_arguments,
+    prepare=prepare,
+)

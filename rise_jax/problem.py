@@ -1,0 +1,87 @@
+"""From names and paths to the objects a rollout needs: model, scenario, gains, settings.
+
+The command line and :func:`rise_jax.simulate` resolve their inputs here, so a file that
+one accepts the other accepts too. Every error is a ``ValueError`` with one line naming
+the file or argument and how to fix it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+from rise_jax.gains import default_gains, load_gains
+from rise_jax.model import ArmModel, PhysicalParams, load_model, paper_model
+from rise_jax.references import Scenario, paper_scenario
+from rise_jax.rollout import SimSettings
+from rise_jax.scenario_file import load_scenario
+
+PAPER_SCENARIOS = ("1", "2")
+DEFAULT_DURATION = 15.0
+
+
+class Problem(NamedTuple):
+    model: ArmModel
+    nominal: PhysicalParams
+    scenario: Scenario
+    duration: float  # s: the scenario file's, else DEFAULT_DURATION (overridable by the caller)
+
+
+def resolve_model(model=None) -> tuple[ArmModel, PhysicalParams]:
+    """None: the paper's arm; a path: a model TOML file; an (ArmModel, PhysicalParams) pair as is."""
+    if model is None:
+        return paper_model()
+    if isinstance(model, tuple):
+        return model
+    return load_model(_existing_file(model, "--model", "model"))
+
+
+def resolve_scenario(scenario, n_joints: int, disturbance: bool = True) -> tuple[Scenario, float | None]:
+    """"1" / "2" (the paper's), a scenario TOML path, or a Scenario; returns (scenario, file duration)."""
+    if isinstance(scenario, Scenario):
+        return scenario, None
+    text = str(scenario)
+    if text in PAPER_SCENARIOS:
+        return paper_scenario(int(text), n_joints, disturbance=disturbance), None
+    result, duration = load_scenario(_existing_file(text, "--scenario", "scenario"), n_joints)
+    if not disturbance:
+        d = result.disturbance
+        result = result._replace(disturbance=d._replace(offset=d.offset * 0, amplitude=d.amplitude * 0))
+    return result, duration
+
+
+def resolve_gains(controller: str, gains, n_joints: int) -> dict:
+    """None: the controller's shipped gains; a path: a gains JSON file; a dict as is (validated)."""
+    if gains is None:
+        return default_gains(controller, n_joints)
+    if isinstance(gains, dict):
+        return gains
+    _, loaded = load_gains(_existing_file(gains, "--gains", "gains"), n_joints, controller=controller, warn=False)
+    return loaded
+
+
+def load_problem(model=None, scenario="2", disturbance: bool = True) -> Problem:
+    """Model and scenario together (the scenario is checked against the model's joint count)."""
+    arm, nominal = resolve_model(model)
+    resolved, file_duration = resolve_scenario(scenario, arm.n_joints, disturbance)
+    return Problem(arm, nominal, resolved, file_duration or DEFAULT_DURATION)
+
+
+def check_settings_horizon(settings: SimSettings) -> None:
+    """The rollout's horizon fits in memory when recorded (one row per control step)."""
+    if settings.record and settings.n_steps > 5_000_000:
+        raise ValueError(
+            f"{settings.n_steps} recorded control steps would not fit in memory; shorten --duration or lengthen --dt"
+        )
+
+
+def _existing_file(path, flag: str, kind: str) -> Path:
+    text = str(path)
+    if text.strip() == "":
+        raise ValueError(f"{flag} is empty; give a {kind} file")
+    p = Path(text)
+    if p.is_dir():
+        raise ValueError(f"{flag} {p} is a folder; give a {kind} file")
+    if not p.exists():
+        raise ValueError(f"{flag} {p}: no such {kind} file")
+    return p

@@ -1,0 +1,87 @@
+"""One call from a notebook: ``rise_jax.simulate(...)`` -> metrics, trajectory, plot.
+
+It resolves the same inputs as ``rise-jax simulate`` (model and scenario files, gains
+files or dicts, the paper's defaults) and runs one jitted closed-loop rollout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from rise_jax.controllers import ControlSettings
+from rise_jax.metrics import rollout_dict
+from rise_jax.plots import plot_tracking_errors
+from rise_jax.problem import load_problem, resolve_gains
+from rise_jax.rollout import Metrics, SimSettings, Trajectory, make_rollout
+from rise_jax.uncertainty import scale_params
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """What :func:`simulate` returns.
+
+    Attributes:
+        metrics: the metrics.json dict (status as text, units in the keys).
+        raw_metrics: the same as arrays (:class:`rise_jax.rollout.Metrics`).
+        trajectory: per-control-step signals (:class:`rise_jax.rollout.Trajectory`), numpy.
+        controller: the controller's name.
+        settings: the rollout settings used.
+    """
+
+    metrics: dict
+    raw_metrics: Metrics
+    trajectory: Trajectory
+    controller: str
+    settings: SimSettings
+
+    def plot(self, path="errors.png", title: str = "") -> Path:
+        """Tracking errors (CoM, attitude, joints) against time, saved as a PNG; returns the path."""
+        plot_tracking_errors({self.controller: self.trajectory}, path, title=title or self.controller)
+        return Path(path)
+
+
+def simulate(
+    model=None,
+    controller: str = "rise",
+    scenario="2",
+    gains=None,
+    duration: float | None = None,
+    scale: float = 0.0,
+    disturbance: bool = True,
+    settings: SimSettings | None = None,
+    x64: bool = True,
+) -> SimulationResult:
+    """Simulate one closed-loop rollout.
+
+    Args:
+        model: None (the paper's arm), a model TOML path, or an (ArmModel, PhysicalParams) pair.
+        controller: "rise", "dob" or "asmc".
+        scenario: "1" or "2" (the paper's), a scenario TOML path, or a Scenario.
+        gains: None (the controller's shipped gains), a gains JSON path, or a dict of arrays.
+        duration: s; default the scenario file's, else 15.
+        scale: the true plant's masses and inertias are (1 + scale) x nominal (0.3: the paper's).
+        disturbance: False drops the scenario's disturbance.
+        settings: rollout settings (dt, control period, sign, ...); ``duration`` overrides its duration.
+        x64: enable float64 (the default; our MuJoCo checks are in float64).
+    Returns:
+        A :class:`SimulationResult`.
+    Raises:
+        ValueError: bad input, with one line saying what is wrong.
+    """
+    if x64:
+        jax.config.update("jax_enable_x64", True)
+    if not 1.0 + scale > 0 or not np.isfinite(scale):
+        raise ValueError(f"scale {scale} makes masses non-positive or infinite; use a finite value > -1")
+    problem = load_problem(model, scenario, disturbance)
+    resolved = resolve_gains(controller, gains, problem.model.n_joints)
+    base = settings if settings is not None else SimSettings(control=ControlSettings())
+    run_settings = replace(base, duration=duration or (problem.duration if settings is None else base.duration))
+    run = jax.jit(make_rollout(problem.model, controller, run_settings))
+    true_params = scale_params(problem.nominal, 1.0 + scale)
+    result = jax.block_until_ready(run(true_params, problem.nominal, resolved, problem.scenario))
+    trajectory = jax.tree.map(np.asarray, result.trajectory)
+    return SimulationResult(rollout_dict(result.metrics, run_settings), result.metrics, trajectory, controller, run_settings)

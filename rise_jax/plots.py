@@ -1,31 +1,68 @@
-"""Tracking-error plots for the CLI (matplotlib, Agg backend: no display needed)."""
+"""Tracking-error figures (matplotlib, no display needed).
+
+Figures are built with :class:`matplotlib.figure.Figure`, not pyplot, so plotting neither
+selects a backend for the whole process (a notebook keeps its own) nor leaves figures
+open; matplotlib is imported on the first plot, so ``import rise_jax`` does not load it.
+"""
 
 from __future__ import annotations
 
-import matplotlib
+from pathlib import Path
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+
+from rise_jax.output_files import write_figure
+
+DPI = 110
 
 
-def plot_tracking_errors(trajectories: dict, path, title: str = "") -> None:
-    """Left: CoM position errors x, y, z; right: attitude errors roll, pitch, yaw."""
-    fig, axes = plt.subplots(3, 2, figsize=(10, 7), sharex=True)
-    for label, traj in trajectories.items():
-        t = np.asarray(traj.t)
-        e_p = np.asarray(traj.com) - np.asarray(traj.com_desired)
-        e_phi = np.asarray(traj.q)[:, 3:6] - np.asarray(traj.q_f_desired)[:, 1:4]
-        for i, name in enumerate("xyz"):
-            axes[i, 0].plot(t, e_p[:, i], label=label)
-            axes[i, 0].set_ylabel(f"e_p,{name} [m]")
-        for i, name in enumerate(("roll", "pitch", "yaw")):
-            axes[i, 1].plot(t, e_phi[:, i], label=label)
-            axes[i, 1].set_ylabel(f"e_{name} [rad]")
-    for ax in axes[-1]:
-        ax.set_xlabel("t [s]")
+def tracking_errors(traj) -> dict[str, np.ndarray]:
+    """Errors actual - desired of one trajectory, one row per control step.
+
+    Returns ``{"t": (S,) s, "com": (S, 3) m, "attitude": (S, 3) rad, "joints": (S, n) rad}``;
+    the CoM is the whole system's, the desired roll and pitch are eq. (9)'s.
+    """
+    q, desired = np.asarray(traj.q), np.asarray(traj.q_f_desired)
+    return {
+        "t": np.asarray(traj.t),
+        "com": np.asarray(traj.com) - np.asarray(traj.com_desired),
+        "attitude": q[:, 3:6] - desired[:, 1:4],
+        "joints": q[:, 6:] - desired[:, 4:],
+    }
+
+
+def plot_tracking_errors(trajectories: dict, path, title: str = "") -> Path:
+    """One column each of CoM position errors (x, y, z), attitude errors (roll, pitch, yaw)
+    and joint errors (one panel per joint), against time; one line per trajectory.
+
+    ``trajectories`` maps a legend label to a :class:`rise_jax.rollout.Trajectory` (every
+    one of the same arm). Written atomically to ``path``; returns it.
+    """
+    from matplotlib.figure import Figure
+
+    errors = {label: tracking_errors(traj) for label, traj in trajectories.items()}
+    n_joints = next(iter(errors.values()))["joints"].shape[1] if errors else 0
+    columns = [
+        ("com", "CoM position", [f"e_p,{axis} [m]" for axis in "xyz"]),
+        ("attitude", "attitude", [f"e_{name} [rad]" for name in ("roll", "pitch", "yaw")]),
+    ]
+    if n_joints:
+        columns.append(("joints", "joints", [f"e_joint{j + 1} [rad]" for j in range(n_joints)]))
+    rows = max(len(labels) for _, _, labels in columns)
+    fig = Figure(figsize=(4.2 * len(columns), 1.0 + 2.0 * rows), layout="tight")
+    axes = fig.subplots(rows, len(columns), sharex=True, squeeze=False)
+    for col, (key, heading, labels) in enumerate(columns):
+        axes[0, col].set_title(heading)
+        for row, ylabel in enumerate(labels):
+            ax = axes[row, col]
+            for label, e in errors.items():
+                ax.plot(e["t"], e[key][:, row], label=label)
+            ax.set_ylabel(ylabel)
+        for row in range(len(labels), rows):
+            axes[row, col].set_visible(False)
+        bottom = axes[len(labels) - 1, col]
+        bottom.set_xlabel("t [s]")
+        bottom.tick_params(labelbottom=True)  # sharex hides it on all but the grid's last row
     axes[0, 0].legend()
     fig.suptitle(title or "tracking errors (p: CoM of the whole system)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return write_figure(path, fig, dpi=DPI)

@@ -96,15 +96,32 @@ def _numeric(value) -> bool:
     return np.asarray(value).dtype.kind in "fiu"
 
 
+# Theorem 2 (section IV-B) needs 2 Lambda_2 > I: every diagonal entry of these gains above 1/2.
+THEOREM2_GAINS = ("Lambda_u2", "Lambda_f2")
+THEOREM2_LAMBDA2_BOUND = 0.5
+# Relative margin a tuner keeps above the bound, so rounding never lands an iterate on it.
+THEOREM2_MARGIN = 0.02
+
+
+def theorem2_holds(lambda2):
+    """Theorem 2's condition 2 Lambda_2,i > 1, elementwise (numpy bools; False for nan)."""
+    return np.asarray(lambda2) > THEOREM2_LAMBDA2_BOUND
+
+
+def theorem2_floor(margin: float = THEOREM2_MARGIN) -> float:
+    """The lower bound on Lambda_2 entries that keeps Theorem 2 with a relative ``margin``."""
+    return THEOREM2_LAMBDA2_BOUND * (1 + margin)
+
+
 def theorem2_violations(controller: str, gains: dict, n_joints: int) -> list[str]:
     """Entries where Theorem 2's 2 Lambda_2 > I fails (RISE only), e.g. ['Lambda_f2[joint1]=0.1']."""
     if controller != "rise":
         return []
     names = channel_names(n_joints)
     bad = []
-    for group, key in (("u", "Lambda_u2"), ("f", "Lambda_f2")):
+    for group, key in zip(("u", "f"), THEOREM2_GAINS):
         for channel, value in zip(names[group], np.asarray(gains[key])):
-            if not 2.0 * value > 1.0:
+            if not theorem2_holds(value):
                 bad.append(f"{key}[{channel}]={value:g}")
     return bad
 

@@ -65,7 +65,7 @@ import numpy as np
 
 from rise_jax.controllers.cascade import attitude_from_virtual_input
 from rise_jax.decoupled import decoupled_form, split_disturbance
-from rise_jax.gains import channel_names
+from rise_jax.gains import channel_names, theorem2_holds
 from rise_jax.kinematics import system_com
 from rise_jax.references import Sinusoids
 
@@ -227,7 +227,7 @@ def check_conditions(gains: dict, n_d, n_d_dot, n_joints: int) -> list[ChannelCh
                     worst_draw=worst,
                     margin=lam3 - required,
                     lemma2=bool(lam3 > required),
-                    theorem2=bool(2.0 * lam2 > 1.0),
+                    theorem2=bool(theorem2_holds(lam2)),
                     positive=bool(all(v > 0 for v in g.values()) and rho > 0),
                 )
             )

@@ -171,7 +171,8 @@ def plot_histograms(values: dict, ok: dict, path, window_s: float, tolerance=Non
         ax.set_xscale("log")
         ax.set_title(f"{controller}: {k}/{n} ok" + (f", {n - k} failed" if n > k else ""))
         ax.set_xlabel(f"RMS CoM error over the final {window_s:g} s [mm]")
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     axes[0, 0].set_ylabel("draws")
     if title:
         fig.suptitle(title)

@@ -1,4 +1,4 @@
-"""`rise-jax montecarlo` (issue #4): outputs, several controllers on one plot, exit-2 errors."""
+"""`rise-jax montecarlo`: outputs, several controllers on one plot, exit-2 errors."""
 
 import csv
 import json
@@ -11,7 +11,8 @@ from cli_helpers import run_cli, write_file
 
 import rise_jax
 from rise_jax.gains import default_gains
-from rise_jax.montecarlo_cli import HISTOGRAM, main
+from rise_jax.cli.main import main
+from rise_jax.montecarlo_report import HISTOGRAM
 from rise_jax.references import paper_scenario
 from rise_jax.statistics import clopper_pearson
 from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
@@ -60,11 +61,11 @@ def test_writes_summary_csv_and_side_by_side_histograms(two_controllers):
         ok = [r for r in mine if r["status"] == "ok"]
         assert block["successes"] == len(ok)
         assert block["success_ci"] == pytest.approx(list(clopper_pearson(len(ok), N_DRAWS)))
-        final = [float(r["final_rms_position_error_m"]) for r in ok]
-        stats = block["metrics"]["final_rms_position_error_m"]
+        final = [float(r["final_rms_position_error_norm_m"]) for r in ok]
+        stats = block["metrics"]["final_rms_position_error_norm_m"]
         assert stats["median"] == pytest.approx(np.median(final)) and stats["max"] == pytest.approx(max(final))
         assert stats["p95"] == pytest.approx(np.percentile(final, 95))
-        within = block["tolerances"]["final_rms_position_error_m"]
+        within = block["tolerances"]["final_rms_position_error_norm_m"]
         assert within["successes"] == sum(f <= 0.01 for f in final)
         assert block["draws_per_second"] > 0 and block["wall_time_s"] > 0
     # Both controllers saw the same plants (paired draws), and those are the sampler's draws.
@@ -91,7 +92,7 @@ def test_single_controller_summary_has_the_keys_at_top_level(tmp_path, capsys):
     for key in ("draws", "successes", "success_rate", "success_ci", "confidence", "wall_time_s", "draws_per_second"):
         assert key in summary, key
     for stat in ("mean", "median", "p95", "max"):
-        assert summary["metrics"]["final_rms_position_error_m"][stat] is not None
+        assert summary["metrics"]["final_rms_position_error_norm_m"][stat] is not None
     assert summary["confidence"] == 0.9 and summary["success_ci"] == summary["controllers"]["rise"]["success_ci"]
     assert len(_rows(out / "draws.csv")) == N_DRAWS
     # Progress: one line per chunk (2 chunks of 4 for 6 draws) on stderr; the result on stdout.
@@ -108,19 +109,34 @@ _bad_file = write_file
     [
         (["--draws", "0"], "--draws"),
         (["--draws", "-5"], "--draws"),
-        (["--draws", "ten"], "invalid int"),
+        (["--draws", "ten"], "whole number"),
         (["--uncertainty", "-0.1"], "--uncertainty"),
+        (["--uncertainty", "inf"], "--uncertainty"),
+        (["--uncertainty", "nan"], "--uncertainty"),
         (["--uncertainty", "1.0"], "[0, 1)"),
         (["--uncertainty", "1.5", "--distribution", "uniform"], "--uncertainty"),
-        (["--uncertainty", "-0.2", "--distribution", "normal"], "standard deviation"),
+        (["--uncertainty", "0.2", "--distribution", "scale", "--com-offset", "1e308"], "--com-offset"),
         (["--distribution", "lognormal"], "invalid choice"),
         (["--controller", "pid"], "unknown controller 'pid'"),
         (["--controller", "rise,lqr"], "unknown controller 'lqr'"),
         (["--controller", "rise,rise"], "twice"),
-        (["--gains", "/nonexistent/gains.json"], "cannot read gains file"),
+        (["--gains", "/nonexistent/gains.json"], "no such gains file"),
         (["--controller", "rise,dob", "--gains", "/nonexistent/gains.json"], "one per controller"),
-        (["--scenario", "/nonexistent/scenario.toml"], "cannot read scenario file"),
-        (["--model", "/nonexistent/model.toml"], "cannot read model file"),
+        (["--scenario", "/nonexistent/scenario.toml"], "no such scenario file"),
+        (["--scenario", ""], "--scenario is empty"),
+        (["--model", "/nonexistent/model.toml"], "no such model file"),
+        (["--tol-position", "inf"], "--tol-position"),
+        (["--dt", "inf"], "--dt"),
+        (["--dt", "10"], "at most 0.1 s"),
+        (["--dt", "0.1", "--duration", "0.05"], "shorter than one control period"),
+        (["--duration", "0.0001"], "shorter than one control period"),
+        (["--control-every", "1000"], "control period"),
+        (["--control-every", "50", "--duration", "0.01"], "shorter than one control period"),
+        (["--duration", "inf"], "--duration"),
+        (["--filter-wn", "inf"], "--filter-wn"),
+        (["--dt", "1e-300"], "too many"),
+        (["--eps", "inf"], "--eps"),
+        (["--max-position-error", "0"], "--max-position-error"),
         (["--chunk", "0"], "--chunk"),
         (["--confidence", "1.0"], "--confidence"),
         (["--tol-position", "-0.01"], "--tol-position"),
@@ -151,19 +167,6 @@ def test_bad_gains_and_scenario_content(tmp_path, capsys):
     binary.write_bytes(b"\xff\xfe\x00")
     code, _, err = _run(["montecarlo", "--draws", "3", "--scenario", str(binary), "--out", str(tmp_path / "o")], capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1
-
-
-def test_add_parser_wires_into_a_rise_jax_parser(tmp_path):
-    """The subcommand as rise_jax.cli will wire it: add_parser(subparsers) + run(args)."""
-    from rise_jax.cli import _Parser
-    from rise_jax.montecarlo_cli import add_parser, run
-
-    parser = _Parser(prog="rise-jax")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    add_parser(sub)
-    args = parser.parse_args(["montecarlo", "--draws", "0", "--out", str(tmp_path)])
-    assert args.command == "montecarlo" and args.distribution == "uniform" and args.chunk == 64
-    assert run(args) == 2
 
 
 @pytest.mark.slow

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from rise_jax.cli.main import main
 from rise_jax.decoupled import decoupled_form, split_disturbance
 from rise_jax.references import PAPER_OMEGA, paper_scenario, sinusoids
 from rise_jax.theory import check_conditions, desired_state, nd_for_draws
@@ -118,9 +119,10 @@ def test_check_conditions_bound_and_flags():
 
 
 def _cli(argv):
-    from rise_jax.theory_cli import main
-
-    return main(argv)
+    try:
+        return main(["check-gains", *argv])
+    except SystemExit as exc:  # argparse's own errors
+        return exc.code
 
 
 def test_cli_writes_check_json_and_plot(tmp_path, capsys):
@@ -151,10 +153,8 @@ def test_cli_bad_input_exits_2(tmp_path, capsys, argv):
     assert _cli([*argv, "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("rise-jax check-gains: error:") and "\n" not in err
-    assert not (tmp_path / "x" / "check.json").exists()
+    assert not (tmp_path / "x").exists()
 
 
 def test_cli_argparse_error_exits_2(tmp_path):
-    with pytest.raises(SystemExit) as exc:
-        _cli(["--draws", "many", "--out", str(tmp_path)])
-    assert exc.value.code == 2
+    assert _cli(["--draws", "many", "--out", str(tmp_path)]) == 2

@@ -89,6 +89,20 @@ def positive_or_inf(text: str) -> float:
     return value
 
 
+def time_step(text: str) -> float:
+    value = positive_float(text)
+    if value > 0.1:
+        raise argparse.ArgumentTypeError(f"must be at most 0.1 s (RK4 cannot resolve the attitude loop beyond), got {text}")
+    return value
+
+
+def com_offset(text: str) -> float:
+    value = nonnegative_float(text)
+    if value > 10.0:
+        raise argparse.ArgumentTypeError(f"must be at most 10 m (a CoM offset per axis), got {text}")
+    return value
+
+
 def fraction_open(text: str) -> float:
     value = _number(text)
     if not 0 < value < 1:
@@ -139,7 +153,7 @@ def add_problem_flags(p: argparse.ArgumentParser) -> None:
 
 def add_rollout_flags(p: argparse.ArgumentParser) -> None:
     """How the closed loop is integrated and judged."""
-    p.add_argument("--dt", type=positive_float, default=1e-3, help="plant RK4 step, s")
+    p.add_argument("--dt", type=time_step, default=1e-3, help="plant RK4 step, s (<= 0.1)")
     p.add_argument("--control-every", type=positive_int, default=1, help="plant steps per control period")
     p.add_argument("--filter-wn", type=positive_float, default=100.0, help="roll/pitch command filter wn, rad/s")
     p.add_argument(
@@ -169,7 +183,7 @@ def add_sampling_flags(p: argparse.ArgumentParser, draws_default: int | None) ->
         "or the fixed error of --distribution scale (0.3 = the paper's x1.3)",
     )  # fmt: skip
     p.add_argument("--distribution", choices=DISTRIBUTIONS, default="uniform", help="how the errors are drawn")
-    p.add_argument("--com-offset", type=nonnegative_float, default=0.0, help="m, link CoM offset size per axis")
+    p.add_argument("--com-offset", type=com_offset, default=0.0, help="m, link CoM offset size per axis (<= 10)")
     p.add_argument("--seed", type=nonnegative_int, default=0, help="draw i uses fold_in(PRNGKey(seed), i)")
 
 
@@ -209,6 +223,12 @@ def load_gains(args, controller: str, n_joints: int, path=None):
 
 def rollout_settings(args, duration: float, **overrides):
     """SimSettings from the rollout (and, where registered, sign) flags."""
+    period = args.dt * args.control_every
+    if period > 0.1:
+        raise UsageError(
+            f"control period --dt x --control-every = {period:g} s is longer than 0.1 s; lower --control-every"
+        )
+
     def build():
         control = ControlSettings(
             sign=getattr(args, "sign", "exact"),

@@ -1,4 +1,4 @@
-"""Equal-effort hand tuning of every controller's shipped gains (issue #3's fairness rule).
+"""Equal-effort hand tuning of every controller's shipped gains (one procedure for all, for a fair comparison).
 
 The same procedure for RISE, DOB and ASMC: one pass of coordinate search over the gain
 entries, each entry scaled by a fixed set of factors, on the paper's scenarios 1 and 2
@@ -7,8 +7,8 @@ ok and the cost drops. Each candidate set is one vmapped call (factors x scenari
 
     python -m experiments.hand_tune --controller dob --out DIR
 
-The gradient tuner (``tuning/``) replaces this; this script records how the shipped
-baseline gains were chosen (README, "Comparison controllers").
+The gradient tuner (``tuning/``) is the general tool; this script is how the shipped
+baseline gains were chosen.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Issue #4's closing-note experiment: Monte Carlo robustness of RISE, DOB and ASMC.
+"""Monte Carlo robustness of RISE, DOB and ASMC, as a report.
 
     python -m experiments.montecarlo_report --draws 1000 --out results/montecarlo
 
@@ -77,7 +77,7 @@ def report_markdown(summary: dict, precision: dict | None, args, total_wall: flo
     s = summary["settings"]
     conf = round(100 * summary["confidence"])
     lines = [
-        "# Monte Carlo robustness (issue #4)",
+        "# Monte Carlo robustness",
         "",
         (
             f"Scenario {s['scenario']}, {s['uncertainty']['distribution']} +-{100 * s['uncertainty']['magnitude']:.0f} % "

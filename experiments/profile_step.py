@@ -1,4 +1,4 @@
-"""Where does a closed-loop step's time go? (issue #6)
+"""Where does a closed-loop step's time go?
 
     python -m experiments.profile_step --out results/profile_step.json [--batch 256] [--dtype float32]
 

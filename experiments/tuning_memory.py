@@ -1,6 +1,6 @@
 """Peak memory of the tuner's gradient: value_and_grad of the batch loss, 15 s x B draws.
 
-The issue's target is 15 s x 64 draws in 8 GB with checkpointed scans (SimSettings.
+The target is 15 s x 64 draws in 8 GB with checkpointed scans (SimSettings.
 checkpoint_every: one carry stored per chunk, a chunk's residuals recomputed in the
 backward pass). Peak RSS is monotone within a process, so every configuration runs in
 a FRESH subprocess, which reports

@@ -1,4 +1,4 @@
-"""Unrolled scalar elimination for the small linear solves of the hot path (issue #6).
+"""Unrolled scalar elimination for the small linear solves of the hot path.
 
 A value is a Python float (a constant known while tracing, such as the 0s above a
 Cholesky factor's diagonal) or a JAX scalar; vectors are lists, matrices lists of rows; products
@@ -6,13 +6,11 @@ with constant 0 / 1 are resolved in Python.
 
 Why: under ``vmap`` on CPU, ``jnp.linalg.solve`` of a tiny matrix is a batched LAPACK
 call; written as scalar elimination, each JAX scalar becomes a contiguous (B,) vector
-and the solve fuses into elementwise loops. Measured in one process at batch 256
-float32 (experiments/profile_step.py and the closing note of #6): an 8x8 solve (the plant's
-solve then; now the (3 + n) x (3 + n) Schur complement) 0.70 -> 0.21 us per instance,
-the plant's RK4 step about 25 % faster. Writing the *whole*
-dynamics this way was tried and dropped: XLA's CPU fusion then recomputes shared
-scalars inside every consumer (16k fused instructions for a 4k-op forward dynamics),
-and compile time tripled.
+and the solve fuses into elementwise loops, about 3x cheaper per instance at batch 256
+float32 (``experiments/profile_step.py`` times the pieces of a step). Only the solves are
+written this way, not the whole dynamics: XLA's CPU fusion recomputes shared scalars
+inside every consumer of unrolled code, so an unrolled dynamics fuses into about four times
+its operation count and compiles about three times slower.
 """
 
 from __future__ import annotations

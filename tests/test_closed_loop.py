@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.controllers import ControlSettings, attitude_from_virtual_input
+from rise_jax.controllers import ControlSettings, attitude_from_virtual_input, make_controller
 from rise_jax.gains import default_gains, load_gains
-from rise_jax.references import Sinusoids, paper_scenario, sinusoids
-from rise_jax.rollout import OK, SimSettings, initial_state, make_rollout
+from rise_jax.references import paper_scenario, sinusoids
+from rise_jax.rollout import OK, STATUS_NAMES, SimSettings, initial_state, make_rollout
 from rise_jax.uncertainty import scale_params
+from rollout_helpers import recorded_errors, rms, row_stepper
 
 
 def _stack(trees):
@@ -107,32 +108,77 @@ def test_rise_converges_on_z_attitude_and_joints(paper):
 
 
 def test_divergent_rollout_reports_status_and_step(paper):
-    """An impossible reference (50 m at 2 rad/s) fails inside jit: status + step, finite metrics."""
+    """A reference that falls faster than gravity asks for T <= 0 (Assumption 2) mid-run.
+
+    z_d = 0.05 sin(20 t): z_d'' = -20 sin(20 t) m/s^2 passes -g at t* = asin(g / 20) / 20 =
+    25.6 ms. Nominal plant, no disturbance, the rollout starts on the reference, so the
+    command is T ~ m_hat (g + z_d'') and turns non-positive at the first step after t*.
+    Expected: status "nonpositive-thrust" at exactly that step (read off the recorded
+    commands), a state frozen from there on, and metrics over the good steps only.
+    """
     model, nominal = paper
-    scenario = paper_scenario(2)
-    wild = sinusoids([[(50.0, 2.0, 0.0)], [], [], []] + [[]] * model.n_joints)
-    scenario = scenario._replace(reference=Sinusoids(*[jnp.asarray(x) for x in wild]))
-    run = jax.jit(make_rollout(model, "rise", SimSettings(duration=3.0)))
-    result = run(nominal, nominal, default_gains("rise"), scenario)
-    m = result.metrics
-    assert int(m.status) != OK
+    amplitude, omega, dt = 0.05, 20.0, 1e-3
+    wild = sinusoids([[], [], [(amplitude, omega, 0.0)], []] + [[]] * model.n_joints)
+    scenario = paper_scenario(2, disturbance=False)._replace(reference=wild)
+    settings = SimSettings(duration=0.05, dt=dt)
+    result = jax.jit(make_rollout(model, "rise", settings))(nominal, nominal, default_gains("rise"), scenario)
+    m, traj = result.metrics, result.trajectory
+    assert STATUS_NAMES[int(m.status)] == "nonpositive-thrust"
     step = int(m.failure_step)
-    assert 0 <= step < 3000
-    # The recorded state freezes at the last good step: finite after the failure.
-    assert np.all(np.isfinite(np.asarray(result.trajectory.q)))
+    thrust = np.asarray(traj.u[:, 0])
+    assert step == int(np.argmax(thrust <= 0)) and np.all(thrust[:step] > 0)
+    t_star = np.arcsin(model.gravity / (amplitude * omega**2)) / omega
+    assert abs(step - t_star / dt) <= 1.5, (step, t_star / dt)
+    # Attitude and values were fine up to the failure: it is the thrust, not another check.
+    q = np.asarray(traj.q)
+    assert np.all(np.isfinite(q)) and np.all(np.abs(q[: step + 1, 3:5]) < 0.1)
+    # Frozen at the last good state: every row from the failing step on is that state.
+    np.testing.assert_array_equal(q[step:], np.broadcast_to(q[step], q[step:].shape))
+    assert np.any(q[step] != q[step - 1])
+    # Metrics cover the good steps 0 .. step-1 only.
+    assert float(m.completed_fraction) == pytest.approx(step / settings.n_steps, rel=1e-12)
+    e = recorded_errors(traj)[:step]
+    np.testing.assert_allclose(m.rms_position_error, rms(e[:, :3]), rtol=1e-10, atol=1e-15)
     assert np.all(np.isfinite(np.asarray(m.rms_position_error)))
 
 
 def test_control_period_zero_order_hold(paper):
-    """control_every = 5 runs (5 ms control period) and stays close to the 1 ms loop."""
+    """control_every = 5: one control step per 5 ms, its input held over 5 RK4 steps of 1 ms.
+
+    Checked against independent references: every recorded row maps to the next one by 5
+    textbook RK4 steps of 1 ms with the row's input held, and the
+    recorded inputs are those of a hand loop of the controller with a 5 ms period (its
+    integrals advance by 5 ms per step). The result differs from the 1 ms loop.
+    """
     model, nominal = paper
     gains = default_gains("rise")
-    scen = paper_scenario(2, disturbance=False)
-    fast = jax.jit(make_rollout(model, "rise", SimSettings(duration=1.0, record=False)))
-    slow = jax.jit(make_rollout(model, "rise", SimSettings(duration=1.0, control_every=5, record=False)))
-    m1, m5 = fast(nominal, nominal, gains, scen).metrics, slow(nominal, nominal, gains, scen).metrics
-    assert int(m5.status) == OK
-    np.testing.assert_allclose(m5.rms_position_error, m1.rms_position_error, rtol=0.2, atol=2e-4)
+    true = scale_params(nominal, 1.3)
+    scen = paper_scenario(2)
+    dt, every, duration = 1e-3, 5, 0.05
+    slow = jax.jit(make_rollout(model, "rise", SimSettings(duration=duration, dt=dt, control_every=every)))
+    traj = slow(true, nominal, gains, scen).trajectory
+    steps = int(round(duration / (dt * every)))
+    assert traj.q.shape[0] == steps
+    np.testing.assert_allclose(traj.t, dt * every * np.arange(steps), rtol=0, atol=1e-15)
+
+    rows = (traj.q[:-1], traj.qd[:-1], traj.u[:-1], traj.t[:-1])
+    q_next, qd_next = row_stepper(model, true, scen.disturbance, dt, every)(*rows)
+    np.testing.assert_allclose(q_next, traj.q[1:], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(qd_next, traj.qd[1:], rtol=1e-12, atol=1e-11)
+
+    ctrl = make_controller("rise", model, ControlSettings(dt=dt * every))
+    ctrl_step = jax.jit(ctrl.step)
+    state = jax.jit(ctrl.init)(gains, nominal, traj.t[0], traj.q[0], traj.qd[0], scen.reference)
+    for k in range(steps):
+        u, state, _ = ctrl_step(gains, nominal, state, traj.t[k], traj.q[k], traj.qd[k], scen.reference)
+        np.testing.assert_allclose(u, traj.u[k], rtol=1e-12, atol=1e-12, err_msg=f"step {k}")
+
+    fast = jax.jit(make_rollout(model, "rise", SimSettings(duration=duration, dt=dt)))
+    traj1 = fast(true, nominal, gains, scen).trajectory
+    np.testing.assert_allclose(traj1.t[::every], traj.t, atol=1e-15)
+    gap = np.abs(np.asarray(traj1.q[::every]) - np.asarray(traj.q))
+    assert 1e-9 < np.max(gap) < 1e-3, np.max(gap)
+    assert np.max(np.abs(np.asarray(traj1.u[::every]) - np.asarray(traj.u))) > 1e-6
 
 
 def test_gradient_of_cost_matches_finite_differences(paper):

@@ -14,27 +14,20 @@ from __future__ import annotations
 
 from xml.sax.saxutils import quoteattr
 
+import jax
 import numpy as np
+from scipy.spatial.transform import Rotation
+
+from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix
 
 
 def _quat_wxyz(rotation: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of a rotation matrix (Shepperd's method)."""
-    r = rotation
-    trace = np.trace(r)
-    if trace > 0:
-        s = 2.0 * np.sqrt(trace + 1.0)
-        quat = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
-    else:
-        i = int(np.argmax(np.diag(r)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * np.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
-        quat = np.zeros(4)
-        quat[0] = (r[k, j] - r[j, k]) / s
-        quat[1 + i] = 0.25 * s
-        quat[1 + j] = (r[j, i] + r[i, j]) / s
-        quat[1 + k] = (r[k, i] + r[i, k]) / s
-    quat = np.asarray(quat, dtype=np.float64)
-    return quat / np.linalg.norm(quat)
+    """Unit quaternion of a rotation matrix in MuJoCo's order (w, x, y, z).
+
+    scipy returns (x, y, z, w); the reorder is written out because ``scalar_first`` needs
+    scipy >= 1.14 and the project supports older versions.
+    """
+    return Rotation.from_matrix(rotation).as_quat()[[3, 0, 1, 2]]
 
 
 def _full_inertia(inertia) -> str:
@@ -85,8 +78,6 @@ def to_mjcf(model, params) -> str:
 
 def to_mujoco_state(q, qd):
     """(qpos, qvel) of the MJCF model for our (q, qd): Euler rates become body rates."""
-    from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix
-
     q, qd = np.asarray(q, np.float64), np.asarray(qd, np.float64)
     quat = _quat_wxyz(np.asarray(euler_zyx_matrix(q[3:6])))
     omega_body = np.asarray(euler_rate_matrix(q[3:6])) @ qd[3:6]
@@ -101,8 +92,6 @@ def to_mujoco_force(q, generalized_force):
     Power is coordinate-free: F_q . qd = F_mj . qvel with qvel = blkdiag(I, Q, I) qd,
     so F_mj = blkdiag(I, Q^{-T}, I) F_q.
     """
-    from rise_jax.kinematics import euler_rate_matrix
-
     force = np.array(generalized_force, np.float64)
     force[3:6] = np.linalg.solve(np.asarray(euler_rate_matrix(q[3:6])).T, force[3:6])
     return force
@@ -110,10 +99,6 @@ def to_mujoco_force(q, generalized_force):
 
 def from_mujoco_acceleration(q, qd, qacc):
     """Our qdd from MuJoCo's qacc: phi_dd = Q^{-1} (omega_dot - Q_dot phi_dot)."""
-    import jax
-
-    from rise_jax.kinematics import euler_rate_matrix
-
     q, qd = np.asarray(q, np.float64), np.asarray(qd, np.float64)
     Q, Q_dot = jax.jvp(euler_rate_matrix, (q[3:6],), (qd[3:6],))
     qdd = np.array(qacc, np.float64)

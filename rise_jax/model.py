@@ -18,7 +18,9 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from rise_jax.dynamics import mass_matrix
 from rise_jax.textfiles import finite_number as _number
 from rise_jax.textfiles import read_toml
 
@@ -149,7 +151,9 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
         name=str(doc.get("name", Path(source).stem)),
         gravity=gravity,
         origin_xyz=np.array(xyz, dtype=np.float64).reshape(n, 3),
-        origin_rotation=np.array([_rpy_matrix(r) for r in rpy], dtype=np.float64).reshape(n, 3, 3),
+        # URDF rpy: fixed-axis x, y, z, R = Rz(yaw) Ry(pitch) Rx(roll); scipy's lower-case
+        # "xyz" is that extrinsic sequence.
+        origin_rotation=np.array([Rotation.from_euler("xyz", r).as_matrix() for r in rpy]).reshape(n, 3, 3),
         axis=np.array(axes, dtype=np.float64).reshape(n, 3),
         origin_rpy=np.array(rpy, dtype=np.float64).reshape(n, 3),
         input_lower=lower,
@@ -169,8 +173,6 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
 def _check_joint_inertia(model, params, fail):
     """Every joint must move some inertia (else M is singular: a massless tip link, or a
     point mass on its own joint axis). Checked on M's diagonal at q = 0."""
-    from rise_jax.dynamics import mass_matrix
-
     diag = np.diag(np.asarray(mass_matrix(model, params, jnp.zeros(model.n_dof))))
     scale = max(float(np.max(np.abs(diag))), 1e-300)
     for j in range(model.n_joints):
@@ -259,12 +261,3 @@ def check_inertia(inertia: np.ndarray, fail) -> None:
     a, b, c = moments
     if a + b < c - tol:
         fail(f"principal moments {moments.tolist()} violate the triangle inequality I1 + I2 >= I3")
-
-
-def _rpy_matrix(rpy) -> np.ndarray:
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return rz @ ry @ rx

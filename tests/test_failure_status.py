@@ -81,6 +81,15 @@ def test_attitude_limit(problem):
     assert np.all(np.asarray(traj.u[: step + 1, 0]) > 0)  # nor a thrust failure
     _assert_frozen_from(traj.q, step)
     _assert_metrics_cover_good_steps(m, traj, step)
+    # The tilt runs through the safety margin first: safety_violation recomputed over the
+    # steps 0 .. step (the failing step counts), each excursion 1 at the failure boundary.
+    a = SETTINGS.tilt_margin
+    tilt = np.maximum(np.abs(q[: step + 1, 3:5]) - a, 0.0) / (np.pi / 2 - a)
+    thrust_margin = SETTINGS.thrust_margin * float(nominal.total_mass) * model.gravity
+    low = np.maximum(thrust_margin - np.asarray(traj.u[: step + 1, 0]), 0.0) / thrust_margin
+    expected = SETTINGS.control_period * np.sum(np.concatenate([low[:, None], tilt], axis=1) ** 2, axis=0)
+    assert expected[1] > 0.001
+    np.testing.assert_allclose(m.safety_violation, expected, rtol=1e-10, atol=1e-300)
 
 
 def test_nan_mid_run(problem):

@@ -97,6 +97,10 @@ DEFAULT_THRUST_MAX_HOVER_RATIO = 2.0
 DEFAULT_TORQUE_MAX = (4.0, 4.0, 1.0)
 DEFAULT_JOINT_TORQUE_MAX = 5.0
 _BASE_KEYS = {"mass", "inertia"}
+# Sanity bounds far beyond any aerial vehicle: they keep mass-matrix arithmetic finite and
+# turn a typo (1e300) into a message about the value rather than a singular matrix.
+MAX_MASS = 1e6  # kg
+MAX_INERTIA = 1e6  # kg m^2
 _JOINT_KEYS = {"origin_xyz", "origin_rpy", "axis", "mass", "com", "inertia"}
 
 
@@ -108,8 +112,8 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
 
     _reject_unknown(doc, _TOP_KEYS, lambda k: fail("top level", k, "unknown key"))
     gravity = _number(doc.get("gravity", 9.81), lambda m: fail("top level", "gravity", m))
-    if gravity < 0:
-        fail("top level", "gravity", f"must be >= 0 (magnitude along -z), got {gravity}")
+    if not gravity > 0:
+        fail("top level", "gravity", f"must be > 0 (m/s^2, magnitude along -z; hover needs it), got {gravity}")
 
     base = doc.get("base")
     if not isinstance(base, dict):
@@ -228,8 +232,8 @@ def _mass(table, fail) -> float:
     if "mass" not in table:
         fail("mass", "missing")
     mass = _number(table["mass"], lambda m: fail("mass", m))
-    if mass < 0:
-        fail("mass", f"must be >= 0, got {mass}")
+    if not 0 <= mass <= MAX_MASS:
+        fail("mass", f"must be in [0, {MAX_MASS:g}] kg, got {mass}")
     return mass
 
 
@@ -245,6 +249,8 @@ def _inertia(table, fail) -> np.ndarray:
         inertia = np.array([[_number(v, lambda m: fail("inertia", m)) for v in row] for row in value])
     else:
         fail("inertia", f"must be 3 numbers (diagonal) or a 3x3 matrix, got {value!r}")
+    if np.max(np.abs(inertia)) > MAX_INERTIA:
+        fail("inertia", f"entries must be at most {MAX_INERTIA:g} kg m^2 in size")
     check_inertia(inertia, lambda m: fail("inertia", m))
     return inertia
 

@@ -5,7 +5,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 import rise_jax
 from rise_jax import load_model
@@ -14,6 +13,15 @@ from rise_jax.model import parse_model
 DATA = Path(__file__).parent / "data"
 
 # --------------------------------------------------------------------------- valid files
+
+
+def _elementary(axis: int, angle: float) -> np.ndarray:
+    """Rotation by ``angle`` about coordinate axis 0 (x), 1 (y) or 2 (z)."""
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = (axis + 1) % 3, (axis + 2) % 3
+    r = np.eye(3)
+    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+    return r
 
 
 def test_paper_model_matches_table1(paper):
@@ -34,9 +42,10 @@ def test_general_model_file(arm3):
     assert model.n_joints == 4 and model.n_dof == 10 and model.n_inputs == 8
     np.testing.assert_allclose(model.axis, [[0, 0, 1], [0, 1, 0], [1, 0, 0], [2**-0.5, 2**-0.5, 0]], atol=1e-15)
     np.testing.assert_allclose(np.linalg.norm(model.axis, axis=1), 1.0, atol=1e-15)
-    # origin_rotation = Rz(yaw) Ry(pitch) Rx(roll), as URDF (scipy's extrinsic "xyz").
-    for rpy, rotation in zip(model.origin_rpy, model.origin_rotation):
-        np.testing.assert_allclose(rotation, Rotation.from_euler("xyz", rpy).as_matrix(), atol=1e-15)
+    # origin_rotation = Rz(yaw) Ry(pitch) Rx(roll), as URDF, from the elementary rotations.
+    for (roll, pitch, yaw), rotation in zip(model.origin_rpy, model.origin_rotation):
+        expected = _elementary(2, yaw) @ _elementary(1, pitch) @ _elementary(0, roll)
+        np.testing.assert_allclose(rotation, expected, atol=1e-15)
     np.testing.assert_array_equal(model.origin_rpy[3], [0.0, 0.0, 0.0])  # default
     np.testing.assert_array_equal(
         params.base_inertia, [[0.031, 0.002, -0.001], [0.002, 0.027, 0.0015], [-0.001, 0.0015, 0.052]]
@@ -136,7 +145,7 @@ BAD = [
      "joint 1", "inertia", "3 numbers"),
     ("inertia-2-rows", joint2("inertia = [[0.0001, 0.0, 0.0], ", "inertia = ["), "joint 2", "inertia", "3x3"),
     ("inertia-short-row", joint2("[0.0, 0.00023, 0.0]", "[0.0, 0.00023]"), "joint 2", "inertia", "3x3"),
-    ("negative-mass", joint1("mass = 0.41", "mass = -0.41"), "joint 1", "mass", ">= 0"),
+    ("negative-mass", joint1("mass = 0.41", "mass = -0.41"), "joint 1", "mass", "must be in [0, "),
     ("negative-base-mass", edit(GOOD, "mass = 2.4", "mass = -2.4"), "base", "mass", ">= 0"),
     ("non-symmetric", joint2("[0.0, 0.00023, 0.0], [0.0", "[0.00002, 0.00023, 0.0], [0.0"),
      "joint 2", "inertia", "symmetric"),
@@ -163,7 +172,9 @@ BAD = [
     ("inf-xyz", joint2("origin_xyz = [0.25, 0.0, 0.0]", "origin_xyz = [inf, 0.0, 0.0]"),
      "joint 2", "origin_xyz", "finite"),
     ("vector-not-list", joint1("axis = [0.0, 1.0, 0.0]", "axis = 1.0"), "joint 1", "axis", "3 numbers"),
-    ("negative-gravity", edit(GOOD, "gravity = 9.81", "gravity = -9.81"), "top level", "gravity", ">= 0"),
+    ("negative-gravity", edit(GOOD, "gravity = 9.81", "gravity = -9.81"), "top level", "gravity", "> 0"),
+    ("zero-gravity", edit(GOOD, "gravity = 9.81", "gravity = 0"), "top level", "gravity", "> 0"),
+    ("huge-base-mass", edit(GOOD, "mass = 2.4", "mass = 1e300"), "base", "mass", "1e+06"),
     ("string-gravity", edit(GOOD, "gravity = 9.81", 'gravity = "down"'), "top level", "gravity", "must be a number"),
     ("total-mass-zero",
      edit(joint1("mass = 0.41", "mass = 0.0").replace("mass = 0.16", "mass = 0"), "mass = 2.4", "mass = 0.0"),

@@ -146,7 +146,7 @@ BAD = [
     ("inertia-2-rows", joint2("inertia = [[0.0001, 0.0, 0.0], ", "inertia = ["), "joint 2", "inertia", "3x3"),
     ("inertia-short-row", joint2("[0.0, 0.00023, 0.0]", "[0.0, 0.00023]"), "joint 2", "inertia", "3x3"),
     ("negative-mass", joint1("mass = 0.41", "mass = -0.41"), "joint 1", "mass", "must be in [0, "),
-    ("negative-base-mass", edit(GOOD, "mass = 2.4", "mass = -2.4"), "base", "mass", ">= 0"),
+    ("negative-base-mass", edit(GOOD, "mass = 2.4", "mass = -2.4"), "base", "mass", "must be in [0, "),
     ("non-symmetric", joint2("[0.0, 0.00023, 0.0], [0.0", "[0.00002, 0.00023, 0.0], [0.0"),
      "joint 2", "inertia", "symmetric"),
     ("not-psd", joint1("inertia = [0.005, 0.01, 0.01]", "inertia = [0.005, 0.01, -0.001]"),

@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import beta
+from scipy.special import betaincinv
 
 
 def _check_confidence(confidence) -> float:
@@ -37,8 +37,8 @@ def clopper_pearson(successes: int, trials: int, confidence: float = 0.95) -> tu
     if k != successes or n != trials or n < 1 or not 0 <= k <= n:
         raise ValueError(f"need integers 0 <= successes <= trials, trials >= 1; got {successes!r} of {trials!r}")
     alpha = 1.0 - _check_confidence(confidence)
-    low = 0.0 if k == 0 else float(beta.ppf(alpha / 2, k, n - k + 1))
-    high = 1.0 if k == n else float(beta.ppf(1 - alpha / 2, k + 1, n - k))
+    low = 0.0 if k == 0 else float(betaincinv(k, n - k + 1, alpha / 2))
+    high = 1.0 if k == n else float(betaincinv(k + 1, n - k, 1 - alpha / 2))
     return low, high
 
 

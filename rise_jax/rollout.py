@@ -201,12 +201,15 @@ def initial_state(model, params, scenario, t0=0.0):
 
 
 def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
-    """Build ``run(true_params, nominal_params, gains, scenario, key=None) -> RolloutResult``.
+    """Build ``run(true_params, nominal_params, gains, scenario, key=None, sign_eps=None) -> RolloutResult``.
 
     Not jitted (jit or vmap it at the call site). ``key`` seeds the measurement noise
-    (``settings.noise_q`` / ``noise_qd``); it is ignored when both are 0.
+    (``settings.noise_q`` / ``noise_qd``); it is ignored when both are 0. ``sign_eps``,
+    when given, is the smooth sign's width in place of ``settings.control.sign_eps``
+    (``control.sign`` must be "smooth"); it may be traced, so a tuner anneals it without
+    recompiling.
     """
-    ctrl = make_controller(controller, model, settings.controller_settings)
+    base_ctrl = make_controller(controller, model, settings.controller_settings)
     dt, substeps, period = settings.dt, settings.control_every, settings.control_period
     n_steps = settings.n_steps
     final_start = settings.duration - settings.final_window
@@ -244,7 +247,8 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
         _, x, _ = jax.lax.fori_loop(0, 4 * substeps, stage, (x0, x0, jnp.zeros_like(x0)))
         return x[: model.n_dof], x[model.n_dof :]
 
-    def run(true_params, nominal_params, gains, scenario, key=None):
+    def run(true_params, nominal_params, gains, scenario, key=None, sign_eps=None):
+        ctrl = base_ctrl.with_sign_eps(sign_eps)
         dtype = true_params.base_mass.dtype
         if noisy and key is None:
             raise ValueError("measurement noise is on: pass a jax.random key to the rollout")

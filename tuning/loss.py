@@ -26,6 +26,7 @@ mean over draws, or CVaR_alpha (mean of the worst alpha fraction).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -38,6 +39,7 @@ from rise_jax.rollout import OK, make_rollout
 
 # vmap axes of (z or gains, nominal, draw params, scenario, key): the reference is shared.
 _AXES = (None, None, 0, Scenario(reference=None, disturbance=0), 0)
+_TRAIN_AXES = _AXES + (None,)  # ... and the smooth sign's width
 
 
 @dataclass(frozen=True)
@@ -51,11 +53,23 @@ class LossConfig:
     margin_weight: float = 1.0  # w_s, per unit normalised excursion^2 s (0: no safety-margin term)
 
     def __post_init__(self):
-        if not 0.0 <= self.cvar_alpha <= 1.0:
-            raise ValueError(f"cvar_alpha must be in [0, 1], got {self.cvar_alpha}")
-        weights = (self.attitude_weight, self.joint_weight, self.effort_weight, self.margin_weight, self.failure_cost)
-        if min(self.position_weight) < 0 or min(weights) < 0:
-            raise ValueError("loss weights must be >= 0")
+        if not _is_number(self.cvar_alpha) or not 0.0 <= self.cvar_alpha <= 1.0:
+            raise ValueError(f"cvar_alpha must be in [0, 1], got {self.cvar_alpha!r}")
+        position = tuple(self.position_weight) if isinstance(self.position_weight, (tuple, list)) else ()
+        if len(position) != 3:
+            raise ValueError(f"position_weight must be 3 numbers (x, y, z), got {self.position_weight!r}")
+        object.__setattr__(self, "position_weight", position)
+        named = [(f"position_weight[{i}]", w) for i, w in enumerate(position)] + [
+            (name, getattr(self, name))
+            for name in ("attitude_weight", "joint_weight", "effort_weight", "margin_weight", "failure_cost")
+        ]
+        for name, value in named:
+            if not _is_number(value) or not 0.0 <= value < math.inf:
+                raise ValueError(f"loss weights must be finite and >= 0: {name} is {value!r}")
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
 
 def draw_cost(metrics, config: LossConfig, n_joints: int):
@@ -104,24 +118,27 @@ def _batched_scenario(scenario, disturbances):
 
 
 def make_batch_loss(model, controller: str, param, settings, config: LossConfig):
-    """Jitted ``loss_and_grad(z, nominal, draw_params, scenario, disturbances, keys)``.
+    """Jitted ``loss_and_grad(z, nominal, draw_params, scenario, disturbances, keys, eps=None)``.
 
     ``draw_params`` / ``disturbances`` / ``keys`` are batched on axis 0 (B draws); the
-    reference is shared. Returns ``(loss, grad_z, BatchInfo)``.
+    reference is shared. ``eps``, when given, is the smooth sign's width in place of
+    ``settings.control.sign_eps`` (``settings.control.sign`` must be "smooth"): a traced
+    scalar, so one compiled program serves every width of an annealed run (the Tuner
+    always passes it). Returns ``(loss, grad_z, BatchInfo)``.
     """
     rollout = make_rollout(model, controller, settings)
     n = model.n_joints
 
-    def one(z, nominal, params, scenario, key):
-        metrics = rollout(params, nominal, param.to_gains(z), scenario, key).metrics
+    def one(z, nominal, params, scenario, key, eps):
+        metrics = rollout(params, nominal, param.to_gains(z), scenario, key, sign_eps=eps).metrics
         cost, finite = _guarded_cost(metrics, config, n)
         return cost, (metrics, finite)
 
-    per_draw = jax.vmap(jax.value_and_grad(one, has_aux=True), in_axes=_AXES)
+    per_draw = jax.vmap(jax.value_and_grad(one, has_aux=True), in_axes=_TRAIN_AXES)
 
-    def loss_and_grad(z, nominal, draw_params, scenario, disturbances, keys):
+    def loss_and_grad(z, nominal, draw_params, scenario, disturbances, keys, eps=None):
         scenarios = _batched_scenario(scenario, disturbances)
-        (costs, (metrics, finite)), grads = per_draw(z, nominal, draw_params, scenarios, keys)
+        (costs, (metrics, finite)), grads = per_draw(z, nominal, draw_params, scenarios, keys, eps)
         used = finite & jnp.all(jnp.isfinite(grads), axis=1)
         loss, tail = aggregate(costs, config)
         weight = tail * used

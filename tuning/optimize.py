@@ -6,370 +6,257 @@ evaluation of B draws counts B, although reverse mode costs ~2-3x a forward pass
 wall time is reported beside it). Every ``eval_every`` iterations the held-out set is
 evaluated; the best gains by held-out mean cost are written to ``best_gains.json`` the
 moment they improve, and a checkpoint (optimiser state included) after every iteration,
-so SIGINT or a crash loses nothing and ``resume=True`` continues the same history.
+so SIGINT or a crash loses nothing and ``resume=True`` continues the same history
+(tuning/checkpoint.py: the files, and the settings a resume must match).
+
+This module is the tuner's public entry point: it re-exports the problem, configuration
+and Tuner (tuning/tuner.py) and the output-folder API (tuning/checkpoint.py).
 """
 
 from __future__ import annotations
 
-import csv
 import math
-import pickle
 import time
-from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
 
+import cma
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rise_jax.devices import shard_draws
-from rise_jax.gains import save_gains
-from rise_jax.rollout import OK, SimSettings
-from rise_jax.statistics import clopper_pearson
-from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
-from tuning.loss import LossConfig, aggregate, make_batch_evaluation, make_batch_loss
-from tuning.parametrize import GainParametrization
+from tuning.checkpoint import HISTORY_FIELDS, CheckpointError, RunFiles, has_checkpoint, run_fingerprint
+from tuning.tuner import Problem, TuneConfig, Tuner, heldout_report, training_draw_set
 
-HELD_OUT_STREAM = 1_000_003  # fold_in offset: held-out draws never overlap training draws
-HISTORY_FIELDS = ("iteration", "rollouts", "train_loss", "heldout_cost", "best_heldout_cost", "eps", "wall_time_s")
-
-
-@dataclass(frozen=True)
-class TuneConfig:
-    method: str = "adam"  # adam | cmaes | random
-    iterations: int = 200  # Adam steps; for cmaes/random the budget is iterations * draws rollouts
-    draws: int = 64  # training draws per loss evaluation
-    heldout_draws: int = 64
-    eval_every: int = 10
-    lr: float = 0.05  # Adam step in log-gain units (0.05 ~ 5 % per step)
-    lr_schedule: str = "constant"  # constant | cosine
-    clip_norm: float = 1.0  # global-norm gradient clipping
-    fresh_draws: bool = True  # new training draws every iteration (else one fixed set)
-    eps: float = 0.05  # smooth-sign width at the start
-    eps_final: float | None = None  # anneal geometrically to this width (None: constant)
-    seed: int = 0
-    popsize: int = 8  # CMA-ES population
-    sigma0: float = 0.3  # CMA-ES initial step (log-gain units)
-    random_scale: float = 1.0  # random search: z = z0 + random_scale * N(0, 1)
-
-    def __post_init__(self):
-        if self.method not in ("adam", "cmaes", "random"):
-            raise ValueError(f"unknown method {self.method!r}; choose adam, cmaes or random")
-        for name in ("iterations", "draws", "heldout_draws", "eval_every", "popsize"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("lr", "eps", "sigma0", "random_scale"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-
-    def eps_at(self, iteration: int) -> float:
-        if self.eps_final is None or self.iterations <= 1:
-            return self.eps
-        frac = min(iteration / (self.iterations - 1), 1.0)
-        return float(self.eps * (self.eps_final / self.eps) ** frac)
-
-
-@dataclass
-class Problem:
-    """Everything a tuning run simulates: fixed during the run."""
-
-    model: object
-    nominal: object
-    scenario: object
-    controller: str
-    initial_gains: dict
-    settings: SimSettings  # evaluation settings (exact sign); training uses a smooth-sign copy
-    uncertainty: UncertaintySpec = field(default_factory=UncertaintySpec)
-    loss: LossConfig = field(default_factory=LossConfig)
-
-
-class Tuner:
-    """Holds compiled loss/evaluation functions and the draw streams of one problem.
-
-    The compiled functions depend only on the problem and the parametrisation (and, for
-    the training loss, on eps), never on the rest of the TuneConfig, so
-    :meth:`with_config` can hand them to a tuner with other iterations, method, lr, ...
-    """
-
-    def __init__(self, problem: Problem, config: TuneConfig, param: GainParametrization):
-        self.problem, self.config, self.param = problem, config, param
-        p = problem
-        self.sampler = make_batch_sampler(p.nominal, p.scenario.disturbance, p.uncertainty)
-        self._train_fns: dict[float, object] = {}  # eps -> jitted batch loss; shared by with_config
-        eval_settings = replace(p.settings, record=False, control=replace(p.settings.control, sign="exact"))
-        self.evaluate_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss)
-        self._set_streams()
-        self.rollouts = 0
-
-    def _set_streams(self):
-        self.heldout = self._draws(HELD_OUT_STREAM, self.config.heldout_draws)
-
-    def with_config(self, **changes) -> "Tuner":
-        """A tuner for ``replace(config, **changes)`` sharing this one's compiled functions.
-
-        Changing ``eps`` reuses a compiled loss when one exists for that width; changing
-        ``seed`` or ``heldout_draws`` re-draws the held-out set (jit recompiles only for a
-        new batch size). The rollout counter starts at 0.
-        """
-        other = object.__new__(Tuner)
-        other.__dict__.update(self.__dict__)
-        other.config = replace(self.config, **changes)
-        if other.config.seed != self.config.seed or other.config.heldout_draws != self.config.heldout_draws:
-            other._set_streams()
-        other.rollouts = 0
-        return other
-
-    def train_settings(self, eps: float) -> SimSettings:
-        s = self.problem.settings
-        # checkpoint_every / remat_step are the problem's (tune CLI: 500-step chunks, no
-        # per-step remat: 16 draws x 2 s f32, value_and_grad 1.56 s / 39 MiB of XLA temp
-        # buffers against 1.80 s / 0 MiB with 100-step chunks + remat, experiments/bench.py (d)).
-        return replace(s, record=False, control=replace(s.control, sign="smooth", sign_eps=eps))
-
-    def _draws(self, stream: int, count: int):
-        return _draw_set(self.sampler, self.config.seed, stream, count)
-
-    def training_draws(self, iteration: int):
-        return self._draws(_training_stream(self.config, iteration), self.config.draws)
-
-    def train_fn(self, iteration: int = 0):
-        """The compiled batch loss (``make_batch_loss``) for iteration's smooth-sign width."""
-        eps = self.config.eps_at(iteration)
-        fn = self._train_fns.get(eps)
-        if fn is None:
-            if len(self._train_fns) > 4:  # annealing: keep the compile cache bounded
-                self._train_fns.clear()
-            fn = make_batch_loss(self.problem.model, self.problem.controller, self.param, self.train_settings(eps), self.problem.loss)
-            self._train_fns[eps] = fn
-        return fn
-
-    def loss_and_grad(self, z, iteration: int):
-        fn = self.train_fn(iteration)
-        (draws, keys) = self.training_draws(iteration)
-        self.rollouts += self.config.draws
-        return fn(z, self.problem.nominal, draws.params, self.problem.scenario, draws.disturbance, keys)
-
-    def train_cost(self, gains, iteration: int) -> float:
-        """Mean training cost (exact sign) of gains on iteration's draws (derivative-free methods)."""
-        draws, keys = self.training_draws(iteration)
-        self.rollouts += self.config.draws
-        costs, _ = self.evaluate_fn(gains, self.problem.nominal, draws.params, self.problem.scenario, draws.disturbance, keys)
-        return float(aggregate(costs, self.problem.loss)[0])
-
-    def evaluate_heldout(self, gains) -> dict:
-        """Held-out report with the exact sign (not counted in the tuning budget)."""
-        draws, keys = self.heldout
-        costs, m = self.evaluate_fn(gains, self.problem.nominal, draws.params, self.problem.scenario, draws.disturbance, keys)
-        return heldout_report(np.asarray(costs), m, self.problem.settings)
-
-
-def _draw_set(sampler, seed: int, stream: int, count: int):
-    """(Draws, noise keys) of one stream: draw i depends only on (seed, stream, i)."""
-    key = jax.random.fold_in(jax.random.key(seed), stream)
-    draws = sampler(key, np.arange(count))
-    keys = jax.random.split(jax.random.fold_in(key, 7), count)
-    # Split over the devices (one per CPU core, rise_jax.devices): the jitted batch loss
-    # then runs its shards side by side; the mean over draws is the same either way.
-    return shard_draws((draws, keys))
-
-
-def _training_stream(config: TuneConfig, iteration: int) -> int:
-    return iteration + 1 if config.fresh_draws else 0
-
-
-def training_draw_set(problem: Problem, config: TuneConfig, iteration: int = 0):
-    """The training (Draws, keys) a Tuner of ``problem`` / ``config`` uses at ``iteration``
-    (available before a Tuner exists: ``--enforce-lemma2`` needs them for the bounds)."""
-    sampler = make_batch_sampler(problem.nominal, problem.scenario.disturbance, problem.uncertainty)
-    return _draw_set(sampler, config.seed, _training_stream(config, iteration), config.draws)
-
-
-def heldout_report(costs: np.ndarray, metrics, settings: SimSettings, confidence: float = 0.95) -> dict:
-    status = np.asarray(metrics.status)
-    ok = status == OK
-    final_pos = np.linalg.norm(np.asarray(metrics.final_rms_position_error), axis=-1)
-    final_axes = np.asarray(metrics.final_rms_position_error)
-    duration = settings.n_steps * settings.control_period
-    effort = np.asarray(metrics.integrated_squared_effort)
-    low, high = clopper_pearson(int(ok.sum()), int(ok.size), confidence)
-    good = ok if ok.any() else np.ones_like(ok)
-    return {
-        "mean_cost": float(np.mean(costs)),
-        "p95_cost": float(np.percentile(costs, 95)),
-        "success_rate": float(ok.mean()),
-        "success_ci": [low, high],
-        "mean_completed_fraction": float(np.mean(np.asarray(metrics.completed_fraction))),
-        "median_final_rms_position_error_m": float(np.median(final_pos[good])),
-        "median_final_rms_position_error_xyz_m": np.median(final_axes[good], axis=0).tolist(),
-        "p95_final_rms_position_error_m": float(np.percentile(final_pos[good], 95)),
-        "peak_abs_input": np.max(np.asarray(metrics.peak_abs_input)[good], axis=0).tolist(),
-        "rms_input_deviation_from_hover": np.sqrt(np.mean(effort[good], axis=0) / duration).tolist(),
-        "saturation_time_s_mean": np.mean(np.asarray(metrics.saturation_time)[good], axis=0).tolist(),
-        "draws": int(ok.size),
-    }
+__all__ = ["HISTORY_FIELDS", "CheckpointError", "Problem", "RunFiles", "TuneConfig", "Tuner", "has_checkpoint",
+           "heldout_report", "run_fingerprint", "run_tuning", "training_draw_set"]  # fmt: skip
 
 
 def _optimizer(config: TuneConfig):
     lr = config.lr
     if config.lr_schedule == "cosine":
         lr = optax.cosine_decay_schedule(config.lr, config.iterations)
-    elif config.lr_schedule != "constant":
-        raise ValueError(f"unknown lr_schedule {config.lr_schedule!r}")
     return optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(lr))
 
 
-class RunFiles:
-    """The output folder of a run: history.csv, best_gains.json, checkpoint.pkl."""
-
-    def __init__(self, out: Path, controller: str):
-        self.out, self.controller = Path(out), controller
-        self.out.mkdir(parents=True, exist_ok=True)
-
-    @property
-    def checkpoint(self) -> Path:
-        return self.out / "checkpoint.pkl"
-
-    def write_history(self, history: list[dict]) -> None:
-        with open(self.out / "history.csv", "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=HISTORY_FIELDS)
-            writer.writeheader()
-            writer.writerows(history)
-
-    def write_best(self, gains: dict) -> None:
-        save_gains(self.out / "best_gains.json", self.controller, gains)
-
-    def save_checkpoint(self, state: dict) -> None:
-        tmp = self.checkpoint.with_suffix(".tmp")
-        with open(tmp, "wb") as f:
-            pickle.dump(jax.tree.map(lambda x: np.asarray(x) if isinstance(x, jax.Array) else x, state), f)
-        tmp.replace(self.checkpoint)  # atomic: a crash mid-write keeps the previous checkpoint
-
-    def load_checkpoint(self) -> dict:
-        with open(self.checkpoint, "rb") as f:
-            return pickle.load(f)
-
-
 def run_tuning(tuner: Tuner, files: RunFiles, resume: bool = False, log=print) -> dict:
-    """Run the configured method; returns {'best_gains', 'best_heldout', 'history', 'rollouts'}."""
-    config = tuner.config
-    start = time.perf_counter()
-    state = files.load_checkpoint() if resume else None
-    if state is not None and state["method"] != config.method:
-        raise ValueError(f"checkpoint in {files.out} is from method {state['method']!r}, not {config.method!r}")
-    if config.method == "adam":
-        return _run_adam(tuner, files, state, start, log)
-    return _run_derivative_free(tuner, files, state, start, log)
+    """Run the configured method; returns {'best_gains', 'best', 'history', 'rollouts', 'z'}.
+
+    ``z`` is the last iterate (Adam) or the search's final centre (CMA-ES mean, random
+    search incumbent). ``resume``: continue from the checkpoint in ``files.out``, which must
+    have been made with the same :func:`run_fingerprint` (``iterations`` may differ);
+    otherwise ValueError naming every differing setting. ``log(line)`` receives progress:
+    a note before each program's first call (it compiles then), and one line per
+    iteration with the losses, the elapsed time and an ETA.
+    """
+    fingerprint = run_fingerprint(tuner.problem, tuner.config, tuner.param)
+    state = files.load_checkpoint(fingerprint) if resume else None
+    run = _Run(tuner, files, fingerprint, log, state[0]["wall_time_s"] if state else 0.0)
+    if tuner.config.method == "adam":
+        return _run_adam(run, state)
+    return _run_derivative_free(run, state)
 
 
-def _progress(log, it, total, rollouts, train, held, best):
-    held_s = f"{held:.4g}" if held is not None and math.isfinite(held) else "-"
-    log(f"[{it + 1:4d}/{total}] rollouts {rollouts:7d}  train {train:.4g}  held-out {held_s}  best {best:.4g}")
+def _duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "-"
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.1f} h"
 
 
-def _run_adam(tuner: Tuner, files: RunFiles, state, start, log):
+class _Run:
+    """What every iteration of either loop does around its step: held-out evaluation and
+    best gains, history, checkpoint, progress line. Times the run (earlier sessions
+    included) and takes the ETA from this session's iterations, leaving out those that
+    compiled something."""
+
+    def __init__(self, tuner: Tuner, files: RunFiles, fingerprint: dict, log, previous_s: float):
+        self.tuner, self.files, self.fingerprint, self.log = tuner, files, fingerprint, log
+        self.start = time.perf_counter() - float(previous_s)
+        self.mark = time.perf_counter()
+        self.laps: list[float] = []
+        self.compiled = False  # something compiled during the current iteration
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.start
+
+    def begin(self, program: str) -> None:
+        """Start an iteration whose step runs ``program`` (announced if it compiles now)."""
+        self.compiled = self._announce(program, self.tuner.config.draws)
+
+    def _announce(self, program: str, count: int) -> bool:
+        compiled = self.tuner.first_call(program, count)
+        if compiled:
+            self.log(f"compiling the {program} ({count} draws)...")
+        return compiled
+
+    def evaluate(self, z) -> dict:
+        self.compiled |= self._announce("held-out evaluation", self.tuner.config.heldout_draws)
+        return self.tuner.evaluate_heldout(self.tuner.param.to_gains(jnp.asarray(z)))
+
+    def initial_best(self, z) -> dict:
+        report = self.evaluate(z)
+        self.files.write_best(self.tuner.param.to_gains(jnp.asarray(z)))
+        self.mark = time.perf_counter()
+        return {"cost": report["mean_cost"], "z": np.asarray(z), "report": report, "iteration": -1}
+
+    def improve(self, best: dict, z, it: int) -> tuple[float, dict]:
+        """(held-out cost of z, best so far): best_gains.json is rewritten when z is better."""
+        report = self.evaluate(z)
+        held = report["mean_cost"]
+        if held < best["cost"]:
+            best = {"cost": held, "z": np.asarray(z), "report": report, "iteration": it}
+            self.files.write_best(self.tuner.param.to_gains(jnp.asarray(z)))
+        return held, best
+
+    def end(self, it, total, history, train, held, best, eps, doc: dict, arrays: dict) -> None:
+        """Record iteration ``it``: history row and file, checkpoint, progress line."""
+        tuner = self.tuner
+        history.append({
+            "iteration": it, "rollouts": tuner.rollouts, "train_loss": train, "heldout_cost": held,
+            "best_heldout_cost": best["cost"], "eps": eps, "wall_time_s": self.elapsed(),
+        })  # fmt: skip
+        self.files.write_history(history)
+        doc = {
+            "fingerprint": self.fingerprint, "method": tuner.config.method, "iteration": it, "history": history,
+            "rollouts": tuner.rollouts, "wall_time_s": self.elapsed(),
+            "best": {"cost": best["cost"], "iteration": best["iteration"], "report": best["report"]}, **doc,
+        }  # fmt: skip
+        self.files.save_checkpoint(doc, {"best_z": best["z"], **arrays})
+        now = time.perf_counter()
+        if not self.compiled:
+            self.laps.append(now - self.mark)
+        self.mark = now
+        eta = (total - it - 1) * float(np.mean(self.laps)) if self.laps else None
+        held_s = f"{held:.4g}" if math.isfinite(held) else "-"
+        self.log(
+            f"[{it + 1:4d}/{total}] rollouts {tuner.rollouts:7d}  train {train:.4g}  held-out {held_s}  "
+            f"best {best['cost']:.4g}  elapsed {_duration(self.elapsed())}  eta {_duration(eta)}"
+        )
+
+    def restore(self, state) -> tuple[int, list, dict]:
+        """(first iteration, history, best) of a loaded checkpoint; sets the rollout counter."""
+        doc, arrays = state
+        try:
+            best = dict(doc["best"], z=self.array(arrays, "best_z", (self.tuner.param.size,)))
+            self.tuner.rollouts = int(doc["rollouts"])
+            return int(doc["iteration"]) + 1, list(doc["history"]), best
+        except CheckpointError:
+            raise
+        except (KeyError, TypeError, ValueError) as exc:
+            raise self.files.unreadable(f"bad entry: {exc}") from None
+
+    def array(self, arrays: dict, key: str, shape) -> np.ndarray:
+        if key not in arrays:
+            raise self.files.unreadable(f"its arrays file has no {key!r}")
+        if arrays[key].shape != tuple(shape):
+            raise self.files.unreadable(f"{key!r} has shape {arrays[key].shape}, expected {tuple(shape)}")
+        return arrays[key]
+
+
+def _run_adam(run: _Run, state):
+    tuner = run.tuner
     config, param = tuner.config, tuner.param
     opt = _optimizer(config)
+    z = tuner.place(param.initial_z)
+    opt_state = opt.init(z)
     if state is None:
-        z = param.initial_z
-        opt_state = opt.init(z)
         first, history = 0, []
-        initial = tuner.evaluate_heldout(param.to_gains(z))
-        best = {"cost": initial["mean_cost"], "z": np.asarray(z), "report": initial, "iteration": -1}
-        files.write_best(param.to_gains(z))
+        best = run.initial_best(z)
     else:
-        z = jnp.asarray(state["z"])
-        opt_state = jax.tree.map(jnp.asarray, state["opt_state"])
-        first, history, best = int(state["iteration"]) + 1, list(state["history"]), state["best"]
-        tuner.rollouts = int(state["rollouts"])
-        start -= float(state["wall_time_s"])
+        first, history, best = run.restore(state)
+        z = tuner.place(jnp.asarray(run.array(state[1], "z", (param.size,))))
+        leaves, treedef = jax.tree.flatten(opt_state)
+        restored = [run.array(state[1], f"opt_state_{i}", np.shape(x)).astype(x.dtype) for i, x in enumerate(leaves)]
+        opt_state = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in restored])
     for it in range(first, config.iterations):
+        run.begin("training loss")
         loss, grad, _ = tuner.loss_and_grad(z, it)
         updates, opt_state = opt.update(grad, opt_state, z)
         z = optax.apply_updates(z, updates)
-        held = float("nan")
+        held = math.nan
         if (it + 1) % config.eval_every == 0 or it == config.iterations - 1:
-            report = tuner.evaluate_heldout(param.to_gains(z))
-            held = report["mean_cost"]
-            if held < best["cost"]:
-                best = {"cost": held, "z": np.asarray(z), "report": report, "iteration": it}
-                files.write_best(param.to_gains(z))
-        history.append(_history_row(it, tuner, float(loss), held, best, config.eps_at(it), start))
-        files.write_history(history)
-        files.save_checkpoint(
-            {"method": "adam", "z": z, "opt_state": opt_state, "iteration": it, "history": history, "best": best,
-             "rollouts": tuner.rollouts, "wall_time_s": time.perf_counter() - start}
-        )  # fmt: skip
-        _progress(log, it, config.iterations, tuner.rollouts, float(loss), held, best["cost"])
-    return {"best_gains": param.to_gains(jnp.asarray(best["z"])), "best": best, "history": history, "rollouts": tuner.rollouts}
+            held, best = run.improve(best, z, it)
+        arrays = {"z": z, **{f"opt_state_{i}": x for i, x in enumerate(jax.tree.leaves(opt_state))}}
+        run.end(it, config.iterations, history, float(loss), held, best, config.eps_at(it), {}, arrays)
+    return {"best_gains": param.to_gains(jnp.asarray(best["z"])), "best": best, "history": history,
+            "rollouts": tuner.rollouts, "z": np.asarray(z)}  # fmt: skip
 
 
-def _history_row(it, tuner, train, held, best, eps, start):
-    return {
-        "iteration": it,
-        "rollouts": tuner.rollouts,
-        "train_loss": train,
-        "heldout_cost": held,
-        "best_heldout_cost": best["cost"],
-        "eps": eps,
-        "wall_time_s": time.perf_counter() - start,
-    }
+def _cma_strategy(mean, sigma: float, covariance, config: TuneConfig, rng: np.random.Generator):
+    """A CMA-ES (the ``cma`` package) around ``mean`` with step ``sigma`` and covariance C
+    (None: the identity), drawing its samples from ``rng`` (whose state a checkpoint keeps).
+
+    A resumed run rebuilds the strategy from the stored mean, step size and covariance;
+    its evolution paths and internal counters start again from zero, so CMA-ES resumes
+    the same search distribution but is not bit-identical to an uninterrupted run (Adam
+    and random search are).
+    """
+    # seed NaN: cma leaves numpy's global RNG alone (it seeds that one only, for its default randn).
+    opts = {"popsize": config.popsize, "verbose": -9, "seed": math.nan, "randn": lambda *shape: rng.standard_normal(shape)}
+    es = cma.CMAEvolutionStrategy(np.asarray(mean, dtype=np.float64), float(sigma), opts)
+    if covariance is not None:
+        es.sm.C = np.array(covariance, dtype=np.float64)
+        es.sm.update_now(-1)  # re-decompose C (the sampler draws from its eigenbasis)
+    return es
 
 
-def _run_derivative_free(tuner: Tuner, files: RunFiles, state, start, log):
-    """CMA-ES (the ``cma`` package) or random search at the same rollout budget as Adam."""
+def _run_derivative_free(run: _Run, state):
+    """CMA-ES or random search at the same rollout budget as Adam, on the training cost
+    with the exact sign (the smooth sign's width plays no part: history's eps is NaN)."""
+    tuner = run.tuner
     config, param = tuner.config, tuner.param
-    budget = config.iterations * config.draws
-    z0 = np.asarray(param.initial_z)
+    generations = (config.iterations * config.draws) // (config.draws * config.popsize)
+    z0 = np.asarray(param.initial_z, dtype=np.float64)
     rng = np.random.default_rng(config.seed)
-    if state is None:
-        initial = tuner.evaluate_heldout(param.to_gains(jnp.asarray(z0)))
-        best = {"cost": initial["mean_cost"], "z": z0, "report": initial, "iteration": -1}
-        history, generation, es = [], 0, None
-        files.write_best(param.to_gains(jnp.asarray(z0)))
-    else:
-        best, history, generation = state["best"], list(state["history"]), int(state["iteration"]) + 1
-        tuner.rollouts, es = int(state["rollouts"]), state.get("es")
-        rng = state["rng"]
-        start -= float(state["wall_time_s"])
-    if config.method == "cmaes" and es is None:
-        import cma
-
-        es = cma.CMAEvolutionStrategy(z0, config.sigma0, {"popsize": config.popsize, "seed": config.seed + 1, "verbose": -9})
+    cmaes = config.method == "cmaes"
+    mean, sigma, covariance = z0, config.sigma0, None
     incumbent = {"cost": math.inf, "z": z0}
-    total_generations = max(1, budget // (config.draws * config.popsize))
-    while tuner.rollouts + config.draws * config.popsize <= budget:
-        if config.method == "cmaes":
+    if state is None:
+        generation, history = 0, []
+        best = run.initial_best(z0)
+    else:
+        generation, history, best = run.restore(state)
+        doc, arrays = state
+        try:
+            rng.bit_generator.state = doc["rng"]
+            if cmaes:
+                mean, sigma = run.array(arrays, "cma_mean", (param.size,)), float(doc["cma_sigma"])
+                covariance = run.array(arrays, "cma_C", (param.size, param.size))
+            else:
+                incumbent = {"cost": float(doc["incumbent_cost"]), "z": run.array(arrays, "incumbent_z", (param.size,))}
+        except CheckpointError:
+            raise
+        except (KeyError, TypeError, ValueError) as exc:
+            raise run.files.unreadable(f"bad entry: {exc}") from None
+    es = _cma_strategy(mean, sigma, covariance, config, rng) if cmaes else None
+    while generation < generations:
+        run.begin("training cost")
+        if cmaes:
             candidates = es.ask()
         else:
             candidates = [z0 + config.random_scale * rng.standard_normal(z0.shape) for _ in range(config.popsize)]
         costs = [tuner.train_cost(param.to_gains(jnp.asarray(c)), generation) for c in candidates]
-        if config.method == "cmaes":
+        if cmaes:
             es.tell(candidates, costs)
-            mean_z = np.asarray(es.result.xfavorite)
+            centre = np.asarray(es.result.xfavorite)
         else:
             i = int(np.argmin(costs))
             if costs[i] < incumbent["cost"]:
                 incumbent = {"cost": costs[i], "z": np.asarray(candidates[i])}
-            mean_z = incumbent["z"]
-        held = float("nan")
-        if (generation + 1) % max(1, config.eval_every // config.popsize) == 0 or tuner.rollouts + config.draws * config.popsize > budget:
-            report = tuner.evaluate_heldout(param.to_gains(jnp.asarray(mean_z)))
-            held = report["mean_cost"]
-            if held < best["cost"]:
-                best = {"cost": held, "z": mean_z, "report": report, "iteration": generation}
-                files.write_best(param.to_gains(jnp.asarray(mean_z)))
-        history.append(_history_row(generation, tuner, float(np.min(costs)), held, best, config.eps, start))
-        files.write_history(history)
-        files.save_checkpoint(
-            {"method": config.method, "iteration": generation, "history": history, "best": best, "rollouts": tuner.rollouts,
-             "wall_time_s": time.perf_counter() - start, "es": es, "rng": rng}
-        )  # fmt: skip
-        _progress(log, generation, total_generations, tuner.rollouts, float(np.min(costs)), held, best["cost"])
+            centre = incumbent["z"]
+        held = math.nan
+        if (generation + 1) % max(1, config.eval_every // config.popsize) == 0 or generation == generations - 1:
+            held, best = run.improve(best, centre, generation)
+        if cmaes:
+            doc, arrays = {"cma_sigma": float(es.sigma)}, {"cma_mean": es.mean, "cma_C": es.sm.C}
+        else:
+            doc, arrays = {"incumbent_cost": incumbent["cost"]}, {"incumbent_z": incumbent["z"]}
+        doc["rng"] = rng.bit_generator.state
+        run.end(generation, generations, history, float(np.min(costs)), held, best, math.nan, doc, arrays)
         generation += 1
-    return {"best_gains": param.to_gains(jnp.asarray(best["z"])), "best": best, "history": history, "rollouts": tuner.rollouts}
-
-
-def config_dict(config: TuneConfig) -> dict:
-    return asdict(config)
-
+    centre = np.asarray(es.mean) if cmaes else incumbent["z"]
+    return {"best_gains": param.to_gains(jnp.asarray(best["z"])), "best": best, "history": history,
+            "rollouts": tuner.rollouts, "z": centre}  # fmt: skip

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -68,8 +69,12 @@ class GainParametrization:
             if lower.ndim and lower.shape != self.shapes[name]:
                 raise ValueError(f"lower bound of {name} has shape {lower.shape}, the gain has {self.shapes[name]}")
             self._lower[name] = np.broadcast_to(lower.ravel() if lower.ndim else lower, (size,)).copy()
-            if not np.all(self._lower[name] > 0) or (b.upper is not None and not np.all(b.upper > self._lower[name])):
-                raise ValueError(f"bounds of {name} must satisfy 0 < lower < upper, got lower {b.lower}, upper {b.upper}")
+            finite = np.all(np.isfinite(self._lower[name])) and (b.upper is None or np.isfinite(b.upper))
+            ordered = np.all(self._lower[name] > 0) and (b.upper is None or np.all(b.upper > self._lower[name]))
+            if not (finite and ordered):
+                raise ValueError(
+                    f"bounds of {name} must be finite with 0 < lower < upper, got lower {b.lower}, upper {b.upper}"
+                )
         self.projected: list[str] = []  # gains the initial point had to be moved for
         self.projected_entries: dict[str, list[int]] = {}  # ... and which of their entries
         self.initial_z = self.to_z(initial, record=True)
@@ -121,13 +126,9 @@ class GainParametrization:
                 g = lower + jnp.exp(piece)
             else:
                 a, c = jnp.log(lower), jnp.log(jnp.asarray(b.upper, piece.dtype))
-                g = jnp.exp(a + (c - a) * jax_sigmoid(piece))
+                g = jnp.exp(a + (c - a) * jax.nn.sigmoid(piece))
             gains[name] = g.reshape(shape)
         return gains
-
-
-def jax_sigmoid(x):
-    return 1.0 / (1.0 + jnp.exp(-x))
 
 
 def parse_bounds(items: list[str]) -> dict[str, Bounds]:

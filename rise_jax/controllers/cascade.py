@@ -25,6 +25,7 @@ extra term added directly to the input (RISE adds its u_r there, eq. (10)-(12)).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
@@ -59,12 +60,21 @@ class ControlSettings:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
 
 
-def make_sign(settings: ControlSettings) -> Callable:
-    """The one sign switch used by RISE and by every baseline with a sign term."""
+def make_sign(settings: ControlSettings, eps=None) -> Callable:
+    """The one sign switch used by RISE and by every baseline with a sign term.
+
+    ``eps`` (a number or a traced scalar) replaces ``settings.sign_eps`` as the smooth
+    sign's width, so a tuner can anneal it inside one compiled program; with the exact
+    sign it is an error.
+    """
     if settings.sign == "exact":
+        if eps is not None:
+            raise ValueError("a smooth-sign width was given, but the controller uses the exact sign")
         return jnp.sign
-    eps = settings.sign_eps
-    return lambda x: jnp.tanh(x / eps)
+    if eps is None:
+        eps = settings.sign_eps
+        return lambda x: jnp.tanh(x / eps)
+    return lambda x: jnp.tanh(x / jnp.asarray(eps, x.dtype))
 
 
 class Channel(NamedTuple):
@@ -168,8 +178,15 @@ class Controller(NamedTuple):
     """A controller as an init/step pair (closed over the static model and settings)."""
 
     name: str
-    init: Callable  # (gains, nominal, t, q, qd, reference) -> CascadeState
-    step: Callable  # (gains, nominal, state, t, q, qd, reference) -> (u, CascadeState, ControlLog)
+    # sign_eps: None, or the smooth sign's width overriding ControlSettings.sign_eps (make_sign)
+    init: Callable  # (gains, nominal, t, q, qd, reference, sign_eps=None) -> CascadeState
+    step: Callable  # (gains, nominal, state, t, q, qd, reference, sign_eps=None) -> (u, CascadeState, ControlLog)
+
+    def with_sign_eps(self, eps) -> "Controller":
+        """This controller with ``eps`` as its smooth sign's width (None: unchanged)."""
+        if eps is None:
+            return self
+        return self._replace(init=functools.partial(self.init, sign_eps=eps), step=functools.partial(self.step, sign_eps=eps))
 
 
 def make_cascade(
@@ -179,7 +196,7 @@ def make_cascade(
 
     ``attitude_reference`` is the law's choice used when ``settings.attitude_reference`` is "auto".
     """
-    sign = make_sign(settings)
+    static_sign = make_sign(settings)
     filt_a, filt_b = (np.asarray(x).tolist() for x in command_filter_matrices(settings))
     wn, zeta = settings.filter_wn, settings.filter_zeta
     reference = attitude_reference if settings.attitude_reference == "auto" else settings.attitude_reference
@@ -218,25 +235,27 @@ def make_cascade(
         solved = force if channel.input_inverse is None else channel.input_inverse @ force
         return solved + out.input_extra
 
-    def raw_attitude(gains, state, form, u_ch, f_ch, q):
+    def raw_attitude(gains, state, form, u_ch, f_ch, q, sign):
         u_u = inverse_dynamics(u_ch, law_u.output(gains, state.law_u, u_ch, sign))
         thrust_bar = inverse_dynamics(f_ch, law_f.output(gains, state.law_f, f_ch, sign))[0]
         return u_u, thrust_bar, attitude_from_virtual_input(u_u, thrust_bar, q[5])
 
-    def init(gains, nominal, t, q, qd, reference):
+    def init(gains, nominal, t, q, qd, reference, sign_eps=None):
+        sign = static_sign if sign_eps is None else make_sign(settings, sign_eps)
         zeros2 = jnp.zeros(2, q.dtype)
         form, u_ch, f_ch = channels(nominal, t, q, qd, reference, zeros2, zeros2, zeros2)
         provisional = CascadeState(law_u.init(gains, u_ch), law_f.init(gains, f_ch), zeros2, zeros2)
-        _, _, attitude0 = raw_attitude(gains, provisional, form, u_ch, f_ch, q)
+        _, _, attitude0 = raw_attitude(gains, provisional, form, u_ch, f_ch, q, sign)
         # Start the filter at rest on the first command, then take every law's initial
         # errors (RISE keeps e2(0)) with that desired attitude.
         _, u_ch, f_ch = channels(nominal, t, q, qd, reference, attitude0, zeros2, zeros2)
         return CascadeState(law_u.init(gains, u_ch), law_f.init(gains, f_ch), attitude0, zeros2)
 
-    def step(gains, nominal, state, t, q, qd, reference):
+    def step(gains, nominal, state, t, q, qd, reference, sign_eps=None):
+        sign = static_sign if sign_eps is None else make_sign(settings, sign_eps)
         zeros2 = jnp.zeros(2, q.dtype)
         form, u_ch, f_ch = channels(nominal, t, q, qd, reference, state.attitude, state.attitude_rate, zeros2)
-        u_u, thrust_bar, attitude_raw = raw_attitude(gains, state, form, u_ch, f_ch, q)
+        u_u, thrust_bar, attitude_raw = raw_attitude(gains, state, form, u_ch, f_ch, q, sign)
         attitude_acc = -2.0 * zeta * wn * state.attitude_rate - wn**2 * (state.attitude - attitude_raw)
         f_ch = f_ch._replace(qdd_d=f_ch.qdd_d.at[1:3].set(attitude_acc))
         if use_raw:

@@ -1,0 +1,259 @@
+"""The tuning problem, its configuration, and the Tuner: compiled batch loss and held-out
+evaluation of one problem, with its training and held-out draw streams.
+
+Each program is compiled once per run: the training loss takes the smooth sign's width as
+a traced argument (annealing does not recompile), and z and gains are placed on one
+replicated sharding before every call, so the iterates the optimiser produces (which come
+back replicated over the draw mesh) present the same signature as the initial point.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
+
+import jax
+import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
+
+from rise_jax.devices import draw_mesh, shard_draws
+from rise_jax.rollout import OK, SimSettings
+from rise_jax.statistics import clopper_pearson
+from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
+from tuning.loss import LossConfig, aggregate, make_batch_evaluation, make_batch_loss
+from tuning.parametrize import GainParametrization
+
+HELD_OUT_STREAM = 1_000_003  # fold_in offset: held-out draws never overlap training draws
+METHODS = ("adam", "cmaes", "random")
+LR_SCHEDULES = ("constant", "cosine")
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    method: str = "adam"  # adam | cmaes | random
+    iterations: int = 200  # Adam steps; for cmaes/random the budget is iterations * draws rollouts
+    draws: int = 64  # training draws per loss evaluation
+    heldout_draws: int = 64
+    eval_every: int = 10
+    lr: float = 0.05  # Adam step in log-gain units (0.05 ~ 5 % per step)
+    lr_schedule: str = "constant"  # constant | cosine
+    clip_norm: float = 1.0  # global-norm gradient clipping
+    fresh_draws: bool = True  # new training draws every iteration (else one fixed set)
+    eps: float = 0.05  # smooth-sign width of the training loss at the start (the only width training uses)
+    eps_final: float | None = None  # anneal geometrically to this width (None: constant)
+    seed: int = 0
+    popsize: int = 8  # CMA-ES / random-search population
+    sigma0: float = 0.3  # CMA-ES initial step (log-gain units)
+    random_scale: float = 1.0  # random search: z = z0 + random_scale * N(0, 1)
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"unknown method {self.method!r}; choose adam, cmaes or random")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; choose constant or cosine")
+        for name in ("iterations", "draws", "heldout_draws", "eval_every", "popsize"):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if not _is_int(self.seed) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if not isinstance(self.fresh_draws, bool):
+            raise ValueError(f"fresh_draws must be True or False, got {self.fresh_draws!r}")
+        for name in ("lr", "eps", "sigma0", "random_scale", "clip_norm") + (("eps_final",) if self.eps_final is not None else ()):
+            value = getattr(self, name)
+            if not _is_real(value) or not 0 < value < math.inf:
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if self.method == "cmaes" and self.popsize < 2:
+            raise ValueError(f"CMA-ES needs popsize >= 2, got {self.popsize}")
+        if self.method != "adam" and self.iterations < self.popsize:
+            raise ValueError(
+                f"{self.method}: a generation costs popsize x draws rollouts of the iterations x draws budget, "
+                f"so iterations ({self.iterations}) must be >= popsize ({self.popsize})"
+            )
+
+    def eps_at(self, iteration: int) -> float:
+        if self.eps_final is None or self.iterations <= 1:
+            return self.eps
+        frac = min(iteration / (self.iterations - 1), 1.0)
+        return float(self.eps * (self.eps_final / self.eps) ** frac)
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+@dataclass
+class Problem:
+    """Everything a tuning run simulates: fixed during the run."""
+
+    model: object
+    nominal: object
+    scenario: object
+    controller: str
+    initial_gains: dict
+    settings: SimSettings  # evaluation settings (exact sign); training uses a smooth-sign copy
+    uncertainty: UncertaintySpec = field(default_factory=UncertaintySpec)
+    loss: LossConfig = field(default_factory=LossConfig)
+    scenario_name: str = ""  # what the scenario was loaded from ("2", a file path): part of a checkpoint's fingerprint
+
+
+class _LossAtWidth(NamedTuple):
+    """The compiled batch loss with one iteration's smooth-sign width bound (:meth:`Tuner.train_fn`)."""
+
+    fn: object
+    eps: np.ndarray
+
+    def __call__(self, *args):
+        return self.fn(*args, self.eps)
+
+    def lower(self, *args):
+        return self.fn.lower(*args, self.eps)
+
+
+class Tuner:
+    """Holds the compiled loss/evaluation functions and the draw streams of one problem.
+
+    The compiled functions depend only on the problem and the parametrisation, never on
+    the TuneConfig (the smooth sign's width is an argument), so :meth:`with_config` hands
+    them to a tuner with other iterations, method, lr, eps, ...
+    """
+
+    def __init__(self, problem: Problem, config: TuneConfig, param: GainParametrization):
+        self.problem, self.config, self.param = problem, config, param
+        p = problem
+        self.sampler = make_batch_sampler(p.nominal, p.scenario.disturbance, p.uncertainty)
+        self.loss_fn = make_batch_loss(p.model, p.controller, param, self.train_settings(), p.loss)
+        eval_settings = replace(p.settings, record=False, control=replace(p.settings.control, sign="exact"))
+        self.evaluate_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss)
+        self._replicated = NamedSharding(draw_mesh(), PartitionSpec())
+        self._called: set = set()  # (program, batch size) run so far; shared by with_config, like the functions
+        self._set_streams()
+        self.rollouts = 0
+
+    def _set_streams(self):
+        self.heldout = self._draws(HELD_OUT_STREAM, self.config.heldout_draws)
+
+    def with_config(self, **changes) -> "Tuner":
+        """A tuner for ``replace(config, **changes)`` sharing this one's compiled functions.
+
+        Changing ``seed`` or ``heldout_draws`` re-draws the held-out set (jit recompiles
+        only for a new batch size). The rollout counter starts at 0.
+        """
+        other = object.__new__(Tuner)
+        other.__dict__.update(self.__dict__)
+        other.config = replace(self.config, **changes)
+        if other.config.seed != self.config.seed or other.config.heldout_draws != self.config.heldout_draws:
+            other._set_streams()
+        other.rollouts = 0
+        return other
+
+    def train_settings(self) -> SimSettings:
+        """The problem's settings with the smooth sign; its width is the loss's ``eps`` argument
+        (``TuneConfig.eps`` / ``eps_at``), so ``control.sign_eps`` is never used in training."""
+        s = self.problem.settings
+        # checkpoint_every / remat_step are the problem's (tune CLI: 500-step chunks, no
+        # per-step remat: the fastest gradient at a few tens of MiB, experiments/bench.py (d)).
+        return replace(s, record=False, control=replace(s.control, sign="smooth"))
+
+    def place(self, tree):
+        """``tree`` (z or gains) replicated over the draw mesh: one signature for every iterate."""
+        return jax.device_put(tree, self._replicated)
+
+    def first_call(self, program: str, count: int) -> bool:
+        """True the first time ``program`` runs on ``count`` draws (it compiles then)."""
+        key = (program, count)
+        if key in self._called:
+            return False
+        self._called.add(key)
+        return True
+
+    def eps_value(self, iteration: int) -> np.ndarray:
+        """The smooth sign's width at ``iteration``, as a scalar of z's dtype (a traced argument)."""
+        return np.asarray(self.config.eps_at(iteration), dtype=np.asarray(self.param.initial_z).dtype)
+
+    def _draws(self, stream: int, count: int):
+        return _draw_set(self.sampler, self.config.seed, stream, count)
+
+    def training_draws(self, iteration: int):
+        return self._draws(_training_stream(self.config, iteration), self.config.draws)
+
+    def train_fn(self, iteration: int = 0) -> _LossAtWidth:
+        """``fn(z, nominal, draw_params, scenario, disturbances, keys)``: the batch loss at iteration's width."""
+        return _LossAtWidth(self.loss_fn, self.eps_value(iteration))
+
+    def loss_and_grad(self, z, iteration: int):
+        """(loss, grad, BatchInfo) on iteration's training draws at iteration's width (counted in the budget)."""
+        draws, keys = self.training_draws(iteration)
+        self.rollouts += self.config.draws
+        return self.batch_loss(z, draws.params, draws.disturbance, keys, iteration)
+
+    def batch_loss(self, z, draw_params, disturbances, keys, iteration: int = 0):
+        """The compiled loss on given draws (not counted in the budget), z placed as in the run."""
+        p = self.problem
+        return self.loss_fn(self.place(z), p.nominal, draw_params, p.scenario, disturbances, keys, self.eps_value(iteration))
+
+    def train_cost(self, gains, iteration: int) -> float:
+        """Mean training cost (exact sign) of gains on iteration's draws (derivative-free methods)."""
+        draws, keys = self.training_draws(iteration)
+        self.rollouts += self.config.draws
+        p = self.problem
+        costs, _ = self.evaluate_fn(self.place(gains), p.nominal, draws.params, p.scenario, draws.disturbance, keys)
+        return float(aggregate(costs, p.loss)[0])
+
+    def evaluate_heldout(self, gains) -> dict:
+        """Held-out report with the exact sign (not counted in the tuning budget)."""
+        draws, keys = self.heldout
+        p = self.problem
+        costs, m = self.evaluate_fn(self.place(gains), p.nominal, draws.params, p.scenario, draws.disturbance, keys)
+        return heldout_report(np.asarray(costs), m, p.settings)
+
+
+def _draw_set(sampler, seed: int, stream: int, count: int):
+    """(Draws, noise keys) of one stream: draw i depends only on (seed, stream, i)."""
+    key = jax.random.fold_in(jax.random.key(seed), stream)
+    draws = sampler(key, np.arange(count))
+    keys = jax.random.split(jax.random.fold_in(key, 7), count)
+    # Split over the devices (one per CPU core, rise_jax.devices): the jitted batch loss
+    # then runs its shards side by side; the mean over draws is the same either way.
+    return shard_draws((draws, keys))
+
+
+def _training_stream(config: TuneConfig, iteration: int) -> int:
+    return iteration + 1 if config.fresh_draws else 0
+
+
+def training_draw_set(problem: Problem, config: TuneConfig, iteration: int = 0):
+    """The training (Draws, keys) a Tuner of ``problem`` / ``config`` uses at ``iteration``
+    (available before a Tuner exists: ``--enforce-lemma2`` needs them for the bounds)."""
+    sampler = make_batch_sampler(problem.nominal, problem.scenario.disturbance, problem.uncertainty)
+    return _draw_set(sampler, config.seed, _training_stream(config, iteration), config.draws)
+
+
+def heldout_report(costs: np.ndarray, metrics, settings: SimSettings, confidence: float = 0.95) -> dict:
+    status = np.asarray(metrics.status)
+    ok = status == OK
+    final_pos = np.linalg.norm(np.asarray(metrics.final_rms_position_error), axis=-1)
+    final_axes = np.asarray(metrics.final_rms_position_error)
+    duration = settings.n_steps * settings.control_period
+    effort = np.asarray(metrics.integrated_squared_effort)
+    low, high = clopper_pearson(int(ok.sum()), int(ok.size), confidence)
+    good = ok if ok.any() else np.ones_like(ok)
+    return {
+        "mean_cost": float(np.mean(costs)),
+        "p95_cost": float(np.percentile(costs, 95)),
+        "success_rate": float(ok.mean()),
+        "success_ci": [low, high],
+        "mean_completed_fraction": float(np.mean(np.asarray(metrics.completed_fraction))),
+        "median_final_rms_position_error_m": float(np.median(final_pos[good])),
+        "median_final_rms_position_error_xyz_m": np.median(final_axes[good], axis=0).tolist(),
+        "p95_final_rms_position_error_m": float(np.percentile(final_pos[good], 95)),
+        "peak_abs_input": np.max(np.asarray(metrics.peak_abs_input)[good], axis=0).tolist(),
+        "rms_input_deviation_from_hover": np.sqrt(np.mean(effort[good], axis=0) / duration).tolist(),
+        "saturation_time_s_mean": np.mean(np.asarray(metrics.saturation_time)[good], axis=0).tolist(),
+        "draws": int(ok.size),
+    }

@@ -1,7 +1,6 @@
-"""Closed-loop throughput against MuJoCo, measured side by side in one process (issue #6).
+"""Closed-loop throughput against MuJoCo, measured side by side in one process.
 
-    python -m experiments.bench --out results/bench.json [--batches 1,64,256,1024,4096] [--steps 1000]
-    rise-jax bench --out results/bench.json        (the same)
+    python -m experiments.bench --out DIR [--batches 1,64,256,1024,4096] [--steps 1000]
 
 (a) MuJoCo: open-loop RK4 steps/s of the same model (MJCF built from our model file),
     one thread, a Python loop of mj_step with a fixed input;
@@ -14,27 +13,47 @@
     same batch's forward evaluation, with XLA's temporary-buffer size of each program, for
     three checkpointing variants (``GRADIENT_VARIANTS``);
 (e) ours: one 15 s closed-loop rollout at batch 1 (wall time after compile, and compile).
-Prints a table with the ratios to (a) and writes JSON whose top-level
+Prints a table with the ratios to (a) and writes DIR/bench.json, whose top-level
 ``closed_loop_ratio_to_mujoco`` is the best closed-loop f32 rate at batch >= 256 over (a)
 (``closed_loop_ratio_to_mujoco_one_device``: the same on one device, a per-core figure).
+Bad options exit with status 2 and one line on stderr, before any measurement.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import sys
+import dataclasses
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+import rise_jax
+from rise_jax.controllers import ControlSettings
+from rise_jax.devices import host_core_count, shard_draws, use_cpu_cores
+from rise_jax.dynamics import forward_dynamics
+from rise_jax.gains import default_gains
+from rise_jax.mjcf import lift_zero_moments, to_mjcf
+from rise_jax.output_files import FolderError, OutputFolder, write_json
+from rise_jax.references import paper_scenario
+from rise_jax.rollout import SimSettings, make_rollout
+from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler, scale_params
+from tuning.loss import LossConfig, make_batch_evaluation, make_batch_loss
+from tuning.parametrize import GainParametrization
+
+try:
+    import mujoco
+except ImportError:  # the reference engine is an optional dependency (the "test" extra)
+    mujoco = None
+
+RESULT_FILE = "bench.json"
+DT = 1e-3  # s, plant step = control period of every measured rollout
+DTYPES = ("float32", "float64")
 
 
 def mujoco_rk4_rate(model, params, steps: int) -> float:
-    import mujoco
-
-    from rise_jax.mjcf import lift_zero_moments, to_mjcf
-
     lifted = params._replace(link_inertia=np.stack([lift_zero_moments(i) for i in np.asarray(params.link_inertia)]))
     m = mujoco.MjModel.from_xml_string(to_mjcf(model, lifted))
     d = mujoco.MjData(m)
@@ -51,8 +70,6 @@ def mujoco_rk4_rate(model, params, steps: int) -> float:
 
 
 def _timed(fn, *args, repeats: int = 3):
-    import jax
-
     start = time.perf_counter()
     jax.block_until_ready(fn(*args))
     compile_s = time.perf_counter() - start
@@ -74,22 +91,9 @@ GRADIENT_VARIANTS = {
 
 def gradient_cost(model, nominal, draws: int, duration: float, dtype) -> dict:
     """(d): value_and_grad of the tuning batch loss vs the forward batch evaluation."""
-    import dataclasses
-
-    import jax
-    import jax.numpy as jnp
-
-    from rise_jax.controllers import ControlSettings
-    from rise_jax.gains import default_gains
-    from rise_jax.references import paper_scenario
-    from rise_jax.rollout import SimSettings
-    from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
-    from tuning.loss import LossConfig, make_batch_evaluation, make_batch_loss
-    from tuning.parametrize import GainParametrization
-
     nom = nominal.astype(dtype)
-    gains = {k: v.astype(dtype) for k, v in default_gains("rise").items()}
-    scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2))
+    gains = {k: v.astype(dtype) for k, v in default_gains("rise", model.n_joints).items()}
+    scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2, model.n_joints))
     settings = SimSettings(duration=duration, record=False, control=ControlSettings(sign="smooth", sign_eps=0.05))
     param = GainParametrization("rise", gains)
     sampler = make_batch_sampler(nom, scenario.disturbance, UncertaintySpec())
@@ -141,16 +145,9 @@ def gradient_cost(model, nominal, draws: int, duration: float, dtype) -> dict:
 
 def single_rollout(model, nominal, duration: float, dtype) -> dict:
     """(e): one closed-loop RISE rollout of ``duration`` s at batch 1, metrics only."""
-    import jax
-    import jax.numpy as jnp
-
-    from rise_jax.gains import default_gains
-    from rise_jax.references import paper_scenario
-    from rise_jax.rollout import SimSettings, make_rollout
-
     nom = nominal.astype(dtype)
-    gains = {k: v.astype(dtype) for k, v in default_gains("rise").items()}
-    scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2))
+    gains = {k: v.astype(dtype) for k, v in default_gains("rise", model.n_joints).items()}
+    scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2, model.n_joints))
     rollout = make_rollout(model, "rise", SimSettings(duration=duration, record=False))
     run = jax.jit(lambda p: rollout(p, nom, gains, scenario).metrics.tracking_cost)
     true = nom._replace(link_mass=1.3 * nom.link_mass)
@@ -158,74 +155,121 @@ def single_rollout(model, nominal, duration: float, dtype) -> dict:
     return {"duration_s": duration, "dtype": str(jnp.dtype(dtype)), "wall_s": best, "compile_s": first - best}
 
 
-def add_arguments(parser) -> None:
-    """The benchmark's options (shared by ``python -m experiments.bench`` and ``rise-jax bench``)."""
-    parser.add_argument("--out", default="results/bench.json")
-    parser.add_argument("--batches", default="1,64,256,1024,4096")
-    parser.add_argument("--steps", type=int, default=1000, help="control steps per measured rollout")
-    parser.add_argument("--dtypes", default="float32,float64")
-    parser.add_argument("--grad-draws", type=int, default=16, help="(d): draws of the gradient batch")
-    parser.add_argument("--grad-duration", type=float, default=2.0, help="(d): horizon of the gradient batch, s")
-    parser.add_argument("--skip-extras", action="store_true", help="only (a)-(c)")
+class _Parser(argparse.ArgumentParser):
+    """argparse with one line on stderr and exit status 2 for any bad option."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
+
+
+def _positive_ints(text: str) -> list[int]:
+    try:
+        return [_positive_int(part) for part in text.split(",")]
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"must be positive integers separated by commas, got {text!r}") from None
+
+
+def _dtypes(text: str) -> list[str]:
+    names = text.split(",")
+    unknown = [n for n in names if n not in DTYPES]
+    if unknown:
+        listed = ", ".join(map(repr, unknown))
+        raise argparse.ArgumentTypeError(f"unknown dtype(s) {listed}; choose from {', '.join(DTYPES)}")
+    return list(dict.fromkeys(names))
+
+
+def _check_rollout(duration: float) -> None:
+    """The horizon must make a valid rollout (SimSettings' own checks, run at parse time)."""
+    try:
+        SimSettings(duration=duration, record=False)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _steps(text: str) -> int:
+    value = _positive_int(text)
+    _check_rollout(value * DT)
+    return value
+
+
+def _horizon(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
+    _check_rollout(value)
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="python -m experiments.bench",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--out", required=True, type=Path, help=f"output folder for {RESULT_FILE} (created if missing)")
+    parser.add_argument(
+        "--batches", type=_positive_ints, default="1,64,256,1024,4096", help="comma-separated batch sizes of (b), (c)"
+    )
+    parser.add_argument("--steps", type=_steps, default=1000, help="control steps per measured rollout of (b) and (c)")
+    parser.add_argument("--dtypes", type=_dtypes, default="float32,float64", help="comma-separated dtypes of (b), (c)")
+    parser.add_argument("--grad-draws", type=_positive_int, default=16, help="(d): draws of the gradient batch")
+    parser.add_argument("--grad-duration", type=_horizon, default=2.0, help="(d): horizon of the gradient batch, s")
+    parser.add_argument("--skip-extras", action="store_true", help="measure only (a)-(c), not (d) and (e)")
+    return parser
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(parser)
+    """Parse and check every option, claim the output folder, then measure; 2 on bad input."""
+    parser = build_parser()
     args = parser.parse_args(argv)
-    from rise_jax.devices import use_cpu_cores
-
-    use_cpu_cores()  # one JAX device per core; before any JAX work
-    return run(args)
-
-
-def run(args) -> int:
-    """Run the benchmark; 2 with one line on stderr for bad options or a missing MuJoCo."""
+    if mujoco is None:
+        parser.error("the benchmark's reference is MuJoCo, not installed; install it: pip install 'mujoco>=3.1'")
+    folder = OutputFolder(args.out, "bench", overwrite=True)
     try:
-        batches = [int(b) for b in args.batches.split(",")]
-        if min(batches) < 1 or args.steps < 1:
-            raise ValueError
-    except ValueError:
-        print(
-            f"error: --batches must be positive integers separated by commas and --steps >= 1, "
-            f"got --batches {args.batches!r} --steps {args.steps}",
-            file=sys.stderr,
-        )
-        return 2
+        folder.claim()
+    except FolderError as exc:
+        parser.error(str(exc))
     try:
-        import mujoco  # noqa: F401
-    except ImportError:
-        print("error: the benchmark's reference is MuJoCo, not installed; install it: pip install 'mujoco>=3.1'", file=sys.stderr)
-        return 2
-    import jax
+        use_cpu_cores()  # one JAX device per core; before any JAX work
+        jax.config.update("jax_enable_x64", True)
+        result = run(args)
+        path = write_json(args.out / RESULT_FILE, result)
+    finally:
+        folder.release()
+    print(f"wrote {path}")
+    return 0
 
-    jax.config.update("jax_enable_x64", True)
-    import jax.numpy as jnp
 
-    import rise_jax
-    from rise_jax.devices import host_core_count, shard_draws
-    from rise_jax.dynamics import forward_dynamics
-    from rise_jax.gains import default_gains
-    from rise_jax.references import paper_scenario
-    from rise_jax.rollout import SimSettings, make_rollout
-    from rise_jax.uncertainty import scale_params
-
+def run(args) -> dict:
+    """Measure (a)-(c), and (d), (e) unless ``args.skip_extras``; the bench.json document."""
     model, nominal = rise_jax.paper_model()
-    dt = 1e-3
+    dt = DT
+    n_dof = model.n_dof
     n_devices = jax.device_count()
     mujoco_rate = mujoco_rk4_rate(model, nominal, 5 * args.steps)
     rows = []
-    for dtype_name in args.dtypes.split(","):
+    for dtype_name in args.dtypes:
         dtype = jnp.dtype(dtype_name)
         nom = nominal.astype(dtype)
-        gains = {k: v.astype(dtype) for k, v in default_gains("rise").items()}
-        scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2))
+        gains = {k: v.astype(dtype) for k, v in default_gains("rise", model.n_joints).items()}
+        scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2, model.n_joints))
         hover = jnp.zeros(model.n_inputs, dtype).at[0].set(nom.total_mass * model.gravity)
 
         def open_loop(q0):
             def step(x, _):
                 def f(y):
-                    return jnp.concatenate([y[8:], forward_dynamics(model, nom, y[:8], y[8:], hover)])
+                    return jnp.concatenate([y[n_dof:], forward_dynamics(model, nom, y[:n_dof], y[n_dof:], hover)])
 
                 k1 = f(x)
                 k2 = f(x + 0.5 * dt * k1)
@@ -238,7 +282,7 @@ def run(args) -> int:
         rollout = make_rollout(model, "rise", SimSettings(duration=args.steps * dt, record=False))
         plant = jax.jit(jax.vmap(open_loop))
         closed = jax.jit(jax.vmap(lambda p: rollout(p, nom, gains, scenario).metrics.tracking_cost))
-        for batch in batches:
+        for batch in args.batches:
             factors = jnp.linspace(1.0, 1.3, batch, dtype=dtype)
             params = jax.vmap(lambda f: scale_params(nom, f))(factors)
             q0 = jnp.zeros((batch, model.n_dof), dtype)
@@ -277,6 +321,7 @@ def run(args) -> int:
     for row in rows:
         row["open_loop_ratio_to_mujoco"] = row["open_loop_steps_per_s"] / mujoco_rate
         row["closed_loop_ratio_to_mujoco"] = row["closed_loop_steps_per_s"] / mujoco_rate
+
     def best_ratio(devices=None):
         rates = [
             r["closed_loop_steps_per_s"]
@@ -317,9 +362,7 @@ def run(args) -> int:
         result["single_rollout_15s"] = [single_rollout(model, nominal, 15.0, d) for d in (jnp.float32, jnp.float64)]
         for r in result["single_rollout_15s"]:
             print(f"one 15 s rollout, batch 1, {r['dtype']}: {r['wall_s']:.2f} s (compile {r['compile_s']:.1f} s)", flush=True)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
-    return 0
+    return result
 
 
 if __name__ == "__main__":

@@ -164,19 +164,29 @@ def test_gravity_vector_is_gradient_of_potential(checks):
     assert_close(r["G"], r["grad_V"], 1e-12)
 
 
+@pytest.mark.parametrize("checks", ["no_arm"], indirect=True)
 def test_no_arm_is_a_rigid_body(checks):
-    """Without an arm, (1) is Newton-Euler for one rigid body: m p'' = R b3 T + f - m g b3,
-    I w' + w x I w = tau_b (body frame), w = Q phi' -- written out here independently."""
+    """Without an arm, (1) is one rigid body, written out here independently:
+    M = blkdiag(m I_3, Q^T J Q) (w = Q phi' in the body frame), G = m g b3, and
+    Newton-Euler m p'' = R b3 T + f - m g b3, J w' + w x J w = tau_b, w = Q phi'."""
     name, r, (model, params, q, qd, u, delta) = checks
-    if name != "no_arm":
-        pytest.skip("rigid-body equations hold only without an arm")
+    assert name == "no_arm" and model.n_joints == 0
     m, inertia = float(params.base_mass), np.asarray(params.base_inertia)
+    assert np.count_nonzero(inertia - np.diag(np.diag(inertia))) == 6  # a full inertia, products included
     for k in range(q.shape[0]):
         phi, phi_dot = q[k, 3:6], qd[k, 3:6]
         R = Rotation.from_euler("ZYX", phi[::-1]).as_matrix()  # Rz(yaw) Ry(pitch) Rx(roll)
-        p_dd = (R[:, 2] * u[k, 0] + delta[k, :3]) / m - np.array([0.0, 0.0, model.gravity])
         Q, Q_dot = (np.asarray(x) for x in jax.jvp(euler_rate_matrix, (jnp.asarray(phi),), (jnp.asarray(phi_dot),)))
+        # w = Q phi' is the body angular velocity: R^T R' = skew(w).
+        R_dot = np.asarray(jax.jvp(euler_zyx_matrix, (jnp.asarray(phi),), (jnp.asarray(phi_dot),))[1])
         omega = Q @ phi_dot
+        skew = R.T @ R_dot
+        np.testing.assert_allclose([skew[2, 1], skew[0, 2], skew[1, 0]], omega, rtol=1e-12, atol=1e-12)
+        M = np.zeros((6, 6))
+        M[:3, :3], M[3:, 3:] = m * np.eye(3), Q.T @ inertia @ Q
+        assert_close(r["M"][k], M, 1e-13)
+        assert_close(r["G"][k], [0.0, 0.0, m * model.gravity, 0.0, 0.0, 0.0], 1e-13)
+        p_dd = (R[:, 2] * u[k, 0] + delta[k, :3]) / m - np.array([0.0, 0.0, model.gravity])
         torque = u[k, 1:4] + np.linalg.solve(Q.T, delta[k, 3:6])  # Delta's Euler part as a body torque
         omega_dot = np.linalg.solve(inertia, torque - np.cross(omega, inertia @ omega))
         phi_dd = np.linalg.solve(Q, omega_dot - Q_dot @ phi_dot)

@@ -138,17 +138,80 @@ def test_save_load_round_trip(tmp_path, controller, n_joints):
     assert load_gains(path, n_joints, controller=controller, warn=False)[0] == controller
 
 
+# Where the other shipped files come from (docs/results.md, "Shipped gain files"): the
+# hand-tuned RISE file is Table I with four theory-guided changes, and the coordinate
+# search (experiments/hand_tune.py) scales each gain of its starting file by one factor of
+# {0.5, 2, 4} or leaves it.
+HAND_TUNED_CHANGES = {
+    "K_u": [3.0, 3.0],
+    "K_f": [0.1, 0.6, 0.6, 0.6, 1.0, 1.0],  # joints 0.1 -> 1
+    "Lambda_f2": [3.0, 0.8, 0.8, 0.8, 1.0, 1.0],  # joints 0.1 -> 1 (Theorem 2)
+    "Lambda_f3": [1.0, 0.3, 0.3, 0.3, 0.3, 0.3],  # attitude and joints -> 0.3 (Lemma 2)
+}
+SEARCH_STARTS = {"rise_search.json": None, "dob.json": "dob_initial.json", "asmc.json": "asmc_initial.json"}
+SEARCH_FACTORS = (0.5, 1.0, 2.0, 4.0)
+
+
+def _shipped(filename):
+    from importlib import resources
+
+    with resources.as_file(resources.files("rise_jax.data") / "gains" / filename) as path:
+        return json.loads(path.read_text()), load_gains(path, 2, warn=False)
+
+
 def test_shipped_files_load_directly(no_warnings):
+    """Every shipped file loads as written (no entry transformed), and each default is its file."""
     from importlib import resources
 
     from rise_jax.gains import DEFAULT_FILES
 
+    files = sorted(p.name for p in (resources.files("rise_jax.data") / "gains").iterdir() if p.name.endswith(".json"))
+    assert set(DEFAULT_FILES.values()) | set(SEARCH_STARTS) | {"rise_hand_tuned.json"} == set(files)
+    for filename in files:
+        raw, (name, gains) = _shipped(filename)
+        assert name == raw["controller"] and set(gains) == set(raw) - {"controller"}
+        for k, v in gains.items():
+            np.testing.assert_array_equal(np.asarray(v), np.asarray(raw[k], dtype=np.float64), err_msg=f"{filename} {k}")
     for controller, filename in DEFAULT_FILES.items():
-        with resources.as_file(resources.files("rise_jax.data") / "gains" / filename) as path:
-            name, gains = load_gains(path, 2, warn=False)
-        assert name == controller
         for k, v in default_gains(controller).items():
-            np.testing.assert_array_equal(np.asarray(gains[k]), np.asarray(v))
+            np.testing.assert_array_equal(np.asarray(v), np.asarray(_shipped(filename)[1][1][k]))
+
+
+def test_rise_table1_file_is_the_paper_table():
+    """rise_table1.json read directly against Table I as typed from the paper."""
+    name, gains = _shipped("rise_table1.json")[1]
+    assert name == "rise" and set(gains) == set(TABLE_I)
+    for k, expected in TABLE_I.items():
+        np.testing.assert_allclose(np.asarray(gains[k]), np.asarray(expected, np.float64), rtol=1e-12, err_msg=k)
+
+
+def test_hand_tuned_file_is_table_i_with_four_changes():
+    name, gains = _shipped("rise_hand_tuned.json")[1]
+    assert name == "rise"
+    for k, table in TABLE_I.items():
+        expected = HAND_TUNED_CHANGES.get(k, table)
+        np.testing.assert_allclose(np.asarray(gains[k]), np.asarray(expected, np.float64), rtol=1e-12, err_msg=k)
+    assert theorem2_violations("rise", gains, 2) == []  # what the changes are for
+
+
+@pytest.mark.parametrize("filename", sorted(SEARCH_STARTS))
+def test_searched_files_scale_their_start_by_one_factor_per_gain(filename):
+    from pathlib import Path
+
+    start = SEARCH_STARTS[filename]
+    if start is None:
+        initial = TABLE_I
+    else:
+        initial = json.loads((Path(__file__).parents[1] / "experiments" / "hand_tune_logs" / start).read_text())
+    _, gains = _shipped(filename)[1]
+    changed = 0
+    for k, v in gains.items():
+        ratio = np.asarray(v) / np.asarray(initial[k], np.float64)
+        factor = float(np.ravel(ratio)[0])
+        np.testing.assert_allclose(ratio, factor, rtol=1e-12, err_msg=k)  # one factor for the whole gain
+        assert min(abs(factor - f) for f in SEARCH_FACTORS) < 1e-12, (k, factor)
+        changed += factor != 1.0
+    assert changed >= 3  # the search did move the gains
 
 
 def test_controller_argument_fills_in_a_missing_controller_entry(tmp_path):

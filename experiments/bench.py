@@ -92,7 +92,7 @@ GRADIENT_VARIANTS = {
 def gradient_cost(model, nominal, draws: int, duration: float, dtype) -> dict:
     """(d): value_and_grad of the tuning batch loss vs the forward batch evaluation."""
     nom = nominal.astype(dtype)
-    gains = {k: v.astype(dtype) for k, v in default_gains("rise", model.n_joints).items()}
+    gains = {k: v.astype(dtype) for k, v in default_gains("rise", model, nominal).items()}
     scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2, model.n_joints))
     settings = SimSettings(duration=duration, record=False, control=ControlSettings(sign="smooth", sign_eps=0.05))
     param = GainParametrization("rise", gains)
@@ -146,7 +146,7 @@ def gradient_cost(model, nominal, draws: int, duration: float, dtype) -> dict:
 def single_rollout(model, nominal, duration: float, dtype) -> dict:
     """(e): one closed-loop RISE rollout of ``duration`` s at batch 1, metrics only."""
     nom = nominal.astype(dtype)
-    gains = {k: v.astype(dtype) for k, v in default_gains("rise", model.n_joints).items()}
+    gains = {k: v.astype(dtype) for k, v in default_gains("rise", model, nominal).items()}
     scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2, model.n_joints))
     rollout = make_rollout(model, "rise", SimSettings(duration=duration, record=False))
     run = jax.jit(lambda p: rollout(p, nom, gains, scenario).metrics.tracking_cost)
@@ -262,7 +262,7 @@ def run(args) -> dict:
     for dtype_name in args.dtypes:
         dtype = jnp.dtype(dtype_name)
         nom = nominal.astype(dtype)
-        gains = {k: v.astype(dtype) for k, v in default_gains("rise", model.n_joints).items()}
+        gains = {k: v.astype(dtype) for k, v in default_gains("rise", model, nominal).items()}
         scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2, model.n_joints))
         hover = jnp.zeros(model.n_inputs, dtype).at[0].set(nom.total_mass * model.gravity)
 

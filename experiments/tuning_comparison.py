@@ -72,7 +72,7 @@ def build_problem(scenario_name: str, controller: str, duration: float, eps: flo
         checkpoint_every=checkpoint_every if 0 < checkpoint_every < n_steps else 0,
         control=ControlSettings(sign="exact", sign_eps=eps),
     )
-    gains = default_gains(controller, model.n_joints)
+    gains = default_gains(controller, model, nominal)
     return Problem(model, nominal, scenario, controller, gains, settings, UncertaintySpec("uniform", 0.3), LossConfig())
 
 

@@ -9,13 +9,19 @@ gains are a dict of arrays -- a pytree, so the tuner differentiates and vmaps it
 
 from __future__ import annotations
 
+import functools
 import json
 import warnings
 from importlib import resources
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+
+from rise_jax.dynamics import mass_matrix
+from rise_jax.model import paper_model
+from rise_jax.output_files import write_text
 
 # Which channel group each gain belongs to: "u" (2), "f" (4 + n) or "scalar".
 GAIN_SPECS: dict[str, dict[str, str]] = {
@@ -38,6 +44,7 @@ GAIN_SPECS: dict[str, dict[str, str]] = {
 CONTROLLERS = tuple(GAIN_SPECS)
 DEFAULT_FILES = {"rise": "rise_table1.json", "dob": "dob.json", "asmc": "asmc.json"}
 PAPER_JOINTS = 2  # the shipped files are written for the paper's 2-joint arm
+_mass_matrix = jax.jit(mass_matrix, static_argnums=0)
 
 
 class GainsError(ValueError):
@@ -77,7 +84,8 @@ def validate_gains(controller: str, raw: dict, n_joints: int, source: str = "<ga
         elif value.shape != (sizes[group],):
             raise GainsError(
                 f"{source}: entry {name} must have {sizes[group]} entries "
-                f"({', '.join(channel_names(n_joints)[group])}), got {value.size}"
+                f"({', '.join(channel_names(n_joints)[group])}), got {value.size}; write gains for this model with "
+                f"`rise-jax gains --controller {controller} --model FILE --out gains.json`"
             )
         if not np.all(np.isfinite(value)) or np.any(value <= 0):
             raise GainsError(f"{source}: entry {name} must be positive and finite, got {value.tolist()}")
@@ -159,36 +167,109 @@ def load_gains(path, n_joints: int, controller: str | None = None, warn: bool = 
     return file_controller, {k: jnp.asarray(v) for k, v in gains.items()}
 
 
-def save_gains(path, controller: str, gains: dict) -> None:
-    """Write gains in the format :func:`load_gains` reads."""
+def gains_to_json(controller: str, gains: dict) -> str:
+    """The text of a gains file (the format :func:`load_gains` reads)."""
     if controller not in GAIN_SPECS:
         raise GainsError(f"unknown controller {controller!r}; choose one of {', '.join(CONTROLLERS)}")
     doc = {"controller": controller}
     for name in GAIN_SPECS[controller]:
         value = np.asarray(gains[name], dtype=np.float64)
         doc[name] = float(value) if value.ndim == 0 else [float(v) for v in value]
-    Path(path).write_text(json.dumps(doc, indent=2) + "\n")
+    return json.dumps(doc, indent=2) + "\n"
 
 
-def default_gains(controller: str, n_joints: int = PAPER_JOINTS, warn: bool = False) -> dict:
-    """The shipped gains (RISE: Table I) adapted to an arm of ``n_joints`` joints.
+def save_gains(path, controller: str, gains: dict) -> None:
+    """Write gains in the format :func:`load_gains` reads (atomically: never half a file)."""
+    write_text(path, gains_to_json(controller, gains))
 
-    The files are written for 2 joints; for another arm the last joint's entry is
-    repeated for extra joints (or joints are dropped), which is a starting point only.
-    """
-    if isinstance(n_joints, bool) or not isinstance(n_joints, int) or n_joints < 0:
-        raise GainsError(f"n_joints must be a non-negative integer, got {n_joints!r}")
+
+# Gains whose entries are forces or torques (they scale with the channel's inertia); the
+# others are bandwidths or filter constants (1/s, 1/s^2, s), independent of the inertia.
+INPUT_LEVEL_GAINS = {
+    "rise": ("K_u", "Lambda_u3", "K_f", "Lambda_f3"),
+    "dob": ("limit_u", "limit_f"),
+    "asmc": ("A_u", "K_u", "Gamma_u", "A_f", "K_f", "Gamma_f"),
+}
+
+
+def _shipped(controller: str) -> dict:
     if controller not in DEFAULT_FILES:
         raise GainsError(f"unknown controller {controller!r}; choose one of {', '.join(CONTROLLERS)}")
     text = (resources.files("rise_jax.data") / "gains" / DEFAULT_FILES[controller]).read_text()
-    raw = json.loads(text)
-    spec = GAIN_SPECS[controller]
-    for name, group in spec.items():
+    return validate_gains(controller, json.loads(text), PAPER_JOINTS, source=DEFAULT_FILES[controller])
+
+
+def channel_inertia(model, params) -> dict[str, np.ndarray]:
+    """Nominal effective inertia of every channel: the mass-matrix diagonal at q = 0.
+
+    u channels (x, y) and z: the total mass; roll, pitch, yaw and the joints: their
+    diagonal entries of M(q = 0) (the arm at its zero pose).
+    """
+    diag = np.diag(np.asarray(_mass_matrix(model, params, jnp.zeros(model.n_dof)), np.float64))
+    return {"u": diag[0:2], "f": np.concatenate([diag[2:6], diag[6:]])}
+
+
+@functools.lru_cache(maxsize=1)
+def _paper_inertia() -> dict[str, np.ndarray]:
+    return channel_inertia(*paper_model())
+
+
+def gains_for_model(controller: str, model, params) -> dict:
+    """Gains for any arm from the shipped ones, by one documented rule.
+
+    Channel c of the model takes the shipped entry of the paper's channel c (joint j > 2
+    takes the paper's last joint); bandwidth gains are copied, and the input-level gains
+    (:data:`INPUT_LEVEL_GAINS`) are multiplied by the ratio of the channel's nominal
+    effective inertia (:func:`channel_inertia`) to the paper channel's. For the paper's
+    own model every ratio is 1, so the result is the shipped file.
+    """
+    shipped = _shipped(controller)
+    paper = _paper_inertia()
+    mine = channel_inertia(model, params)
+    n = model.n_joints
+    source = np.array([0, 1, 2, 3] + [4 + min(j, PAPER_JOINTS - 1) for j in range(n)])
+    out = {}
+    for name, group in GAIN_SPECS[controller].items():
+        value = shipped[name]
         if group == "f":
-            base = list(raw[name])[:4]
-            joints = list(raw[name])[4:]
-            raw[name] = base + [joints[min(i, len(joints) - 1)] for i in range(n_joints)]
-    gains = validate_gains(controller, raw, n_joints, source=DEFAULT_FILES[controller])
+            value = value[source]
+        if name in INPUT_LEVEL_GAINS[controller] and group != "scalar":
+            reference = paper[group] if group == "u" else paper["f"][source]
+            value = value * (mine[group] / reference)
+        out[name] = np.asarray(value, np.float64)
+    gains = validate_gains(controller, out, n, source=f"gains for {model.name or 'the model'}")
+    return {k: jnp.asarray(v) for k, v in gains.items()}
+
+
+def default_gains(controller: str, model=PAPER_JOINTS, params=None, warn: bool = False) -> dict:
+    """The controller's default gains for a model.
+
+    Args:
+        controller: "rise", "dob" or "asmc".
+        model: an ArmModel (with ``params``, its nominal PhysicalParams): gains for that
+            arm by :func:`gains_for_model`; or the number of joints, which must be the
+            paper's 2 (the shipped files, RISE: Table I).
+        params: the model's nominal parameters (needed with an ArmModel).
+        warn: warn when Theorem 2's condition fails.
+    Raises:
+        GainsError: an unknown controller, or a joint count the shipped files do not fit.
+    """
+    if isinstance(model, bool) or (isinstance(model, int) and model < 0):
+        raise GainsError(f"n_joints must be a non-negative integer, got {model!r}")
+    if isinstance(model, int):
+        if model != PAPER_JOINTS:
+            raise GainsError(
+                f"the shipped {controller} gains are for the paper's {PAPER_JOINTS}-joint arm, not {model} joints; "
+                f"use default_gains({controller!r}, model, params) or `rise-jax gains --controller {controller} "
+                "--model FILE --out gains.json`"
+            )
+        gains = {k: jnp.asarray(v) for k, v in _shipped(controller).items()}
+        n_joints = PAPER_JOINTS
+    else:
+        if params is None:
+            raise GainsError("default_gains(controller, model, params): give the model's nominal parameters")
+        gains = gains_for_model(controller, model, params)
+        n_joints = model.n_joints
     if warn:
         warn_theorem2(controller, gains, n_joints)
-    return {k: jnp.asarray(v) for k, v in gains.items()}
+    return gains

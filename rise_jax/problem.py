@@ -10,7 +10,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import NamedTuple
 
-from rise_jax.gains import default_gains, load_gains
+import jax.numpy as jnp
+import numpy as np
+
+from rise_jax.gains import default_gains, load_gains, validate_gains
 from rise_jax.model import ArmModel, PhysicalParams, load_model, paper_model
 from rise_jax.references import Scenario, paper_scenario
 from rise_jax.rollout import SimSettings
@@ -50,13 +53,16 @@ def resolve_scenario(scenario, n_joints: int, disturbance: bool = True) -> tuple
     return result, duration
 
 
-def resolve_gains(controller: str, gains, n_joints: int) -> dict:
-    """None: the controller's shipped gains; a path: a gains JSON file; a dict as is (validated)."""
+def resolve_gains(controller: str, gains, model: ArmModel, nominal: PhysicalParams) -> dict:
+    """None: the controller's default gains for this model (:func:`rise_jax.gains.default_gains`);
+    a path: a gains JSON file; a dict: checked against the model's channels."""
     if gains is None:
-        return default_gains(controller, n_joints)
+        return default_gains(controller, model, nominal)
     if isinstance(gains, dict):
-        return gains
-    _, loaded = load_gains(_existing_file(gains, "--gains", "gains"), n_joints, controller=controller, warn=False)
+        checked = validate_gains(controller, {k: np.asarray(v) for k, v in gains.items()}, model.n_joints, "gains dict")
+        return {k: jnp.asarray(v) for k, v in checked.items()}
+    path = _existing_file(gains, "--gains", "gains")
+    _, loaded = load_gains(path, model.n_joints, controller=controller, warn=False)
     return loaded
 
 

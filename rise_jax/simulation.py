@@ -77,7 +77,7 @@ def simulate(
     if not 1.0 + scale > 0 or not np.isfinite(scale):
         raise ValueError(f"scale {scale} makes masses non-positive or infinite; use a finite value > -1")
     problem = load_problem(model, scenario, disturbance)
-    resolved = resolve_gains(controller, gains, problem.model.n_joints)
+    resolved = resolve_gains(controller, gains, problem.model, problem.nominal)
     base = settings if settings is not None else SimSettings(control=ControlSettings())
     run_settings = replace(base, duration=duration or (problem.duration if settings is None else base.duration))
     run = jax.jit(make_rollout(problem.model, controller, run_settings))

@@ -92,7 +92,7 @@ def prepare(args):
     if args.enforce_lemma2 and args.controller != "rise":
         raise common.UsageError(f"--enforce-lemma2 applies to the RISE controller only, not {args.controller}")
     model, nominal, scenario, duration = common.load_problem(args)
-    gains = common.load_gains(args, args.controller, model.n_joints)
+    gains = common.load_gains(args, args.controller, model, nominal)
     base = common.rollout_settings(args, duration, record=False)
     settings = common.usage(
         replace, base,

@@ -33,7 +33,7 @@ def add_arguments(p) -> None:
 def prepare(args):
     model, nominal, scenario, duration = common.load_problem(args)
     duration = args.duration or duration
-    gains = common.load_gains(args, "rise", model.n_joints)
+    gains = common.load_gains(args, "rise", model, nominal)
     spec = common.uncertainty_spec(args)
     if args.time_step > duration:
         raise common.UsageError(f"--time-step {args.time_step} is longer than the duration {duration} s")

@@ -45,6 +45,7 @@ class Command(NamedTuple):
     description: str
     add_arguments: Callable[[argparse.ArgumentParser], None]
     prepare: Callable[[argparse.Namespace], Callable]
+    output: str = "folder"  # what --out names: "folder" (claimed and locked) or "file" (written atomically)
 
 
 # --- value checks (argparse types: a bad value is a one-line usage error) ------------------
@@ -217,8 +218,8 @@ def load_problem(args):
     return usage(resolve_problem, args.model, args.scenario, disturbance=not args.no_disturbance)
 
 
-def load_gains(args, controller: str, n_joints: int, path=None):
-    return usage(resolve_gains, controller, path if path is not None else args.gains, n_joints)
+def load_gains(args, controller: str, model, nominal, path=None):
+    return usage(resolve_gains, controller, path if path is not None else args.gains, model, nominal)
 
 
 def rollout_settings(args, duration: float, **overrides):

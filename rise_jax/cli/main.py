@@ -20,15 +20,16 @@ import signal
 import sys
 import time
 from importlib import metadata
+from pathlib import Path
 
-from rise_jax.cli import check_gains, montecarlo, simulate
+from rise_jax.cli import check_gains, gains, montecarlo, simulate
 from rise_jax.cli.cache import enable_compilation_cache
 from rise_jax.cli.common import Command, UsageError
 from rise_jax.devices import use_cpu_cores
 from rise_jax.output_files import RUN_MARKER, FolderError, OutputFolder, write_json
 
 ENTRY_POINT_GROUP = "rise_jax.commands"
-ORDER = ("simulate", "montecarlo", "tune", "check-gains")
+ORDER = ("gains", "simulate", "montecarlo", "tune", "check-gains")
 DESCRIPTION = (
     "Differentiable simulation of an aerial manipulator under RISE control (Lee, Byun, Kim, L-CSS 2022): "
     "rollouts, Monte Carlo robustness, gain tuning and gain-condition checks. Bad input exits 2 with one line."
@@ -60,7 +61,7 @@ def commands() -> list[Command]:
         command = ep.load()
         found[command.name] = command
     if not found:  # a source tree that was never installed: the library's own commands
-        found = {c.name: c for c in (simulate.COMMAND, montecarlo.COMMAND, check_gains.COMMAND)}
+        found = {c.name: c for c in (simulate.COMMAND, montecarlo.COMMAND, check_gains.COMMAND, gains.COMMAND)}
     rank = {name: i for i, name in enumerate(ORDER)}
     return sorted(found.values(), key=lambda c: (rank.get(c.name, len(ORDER)), c.name))
 
@@ -122,6 +123,8 @@ def _run(command: Command, args) -> int:
         use_cpu_cores()  # one JAX device per core; before any JAX work
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    if command.output == "file":
+        return _run_to_file(command, args)
     folder = OutputFolder(args.out, command.name, overwrite=args.force, resume=getattr(args, "resume", False))
     folder.check()
     work = command.prepare(args)
@@ -146,6 +149,21 @@ def _run(command: Command, args) -> int:
         return code
     finally:
         folder.release()
+
+
+def _run_to_file(command: Command, args) -> int:
+    """A command whose --out is one file: checked before work, written atomically by the work."""
+    target = Path(args.out)
+    if str(args.out).strip() == "" or target.is_dir():
+        raise UsageError(f"--out {args.out!r} must be a file path, e.g. --out gains.json")
+    if target.exists() and not args.force:
+        raise UsageError(f"--out {target} exists; pass --force to overwrite it, or choose another --out")
+    parent = target.parent if str(target.parent) else Path(".")
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise UsageError(f"--out {target}: the folder {parent} does not exist or is not writable")
+    work = command.prepare(args)
+    enable_compilation_cache(args.no_cache)
+    return work(target)
 
 
 if __name__ == "__main__":

@@ -88,7 +88,7 @@ def prepare(args):
     settings = common.rollout_settings(args, duration, record=False)
     gains = {}
     for controller, path in zip(controllers, files):  # every input resolved before any compile
-        gains[controller] = common.load_gains(args, controller, model.n_joints, path=path)
+        gains[controller] = common.load_gains(args, controller, model, nominal, path=path)
         common.warn_theorem2(controller, gains[controller], model.n_joints)
 
     def work(out: Path) -> int:

@@ -37,7 +37,7 @@ def prepare(args):
     if not 1.0 + args.scale > 0:
         raise common.UsageError(f"--scale {args.scale} makes masses non-positive; use a value > -1")
     model, nominal, scenario, duration = common.load_problem(args)
-    gains = common.load_gains(args, args.controller, model.n_joints)
+    gains = common.load_gains(args, args.controller, model, nominal)
     settings = common.rollout_settings(args, duration)
     common.warn_theorem2(args.controller, gains, model.n_joints)
     true_params = scale_params(nominal, 1.0 + args.scale)

@@ -7,10 +7,9 @@ import textwrap
 from pathlib import Path
 
 import jax
-import numpy as np
 import pytest
 
-from rise_jax.devices import ENV_OVERRIDE, draw_mesh, host_core_count, shard_draws, use_cpu_cores
+from rise_jax.devices import ENV_OVERRIDE, host_core_count, use_cpu_cores
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -18,6 +17,10 @@ ROOT = Path(__file__).resolve().parents[1]
 def _python(code: str, env_changes: dict, tmp_path, timeout=600):
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", ENV_OVERRIDE)}
     env.update(env_changes, JAX_PLATFORMS="cpu")
+    if jax.config.jax_compilation_cache_dir:  # the suite's persistent cache (conftest): reruns skip compiles
+        env.update(
+            JAX_COMPILATION_CACHE_DIR=jax.config.jax_compilation_cache_dir, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5"
+        )
     script = tmp_path / "script.py"
     script.write_text(textwrap.dedent(code))
     return subprocess.run(
@@ -32,10 +35,40 @@ def test_too_late_changes_nothing():
     assert jax.device_count() == before
 
 
-def test_shard_draws_leaves_odd_batches_alone():
-    tree = {"a": np.zeros((3, 2)), "b": np.ones(3)}
-    assert shard_draws(tree) is tree  # one device, or 3 draws that a mesh of 2 cannot split
-    assert shard_draws({}) == {}
+def test_shard_draws_splits_over_two_devices(tmp_path):
+    """Two CPU devices (subprocess): an even batch is split half and half, values intact;
+    a batch the mesh cannot split, a scalar leaf, an empty tree and a one-device mesh are
+    returned as they are; draw_mesh spans both devices."""
+    proc = _python(
+        """
+        import jax
+        import numpy as np
+        from rise_jax.devices import AXIS, draw_mesh, shard_draws
+
+        devices = jax.devices()
+        assert len(devices) == 2, devices
+        mesh = draw_mesh()
+        assert mesh.devices.size == 2 and mesh.axis_names == (AXIS,) and list(mesh.devices.flat) == devices
+        tree = {"a": np.arange(8.0).reshape(4, 2), "b": np.arange(4)}
+        split = shard_draws(tree)
+        for name, leaf in split.items():
+            shards = sorted(leaf.addressable_shards, key=lambda s: s.index[0].start)
+            assert [s.device for s in shards] == devices, name
+            assert [s.data.shape[0] for s in shards] == [2, 2], name
+            np.testing.assert_array_equal(np.concatenate([np.asarray(s.data) for s in shards]), tree[name])
+            np.testing.assert_array_equal(np.asarray(leaf), tree[name])
+        for same in ({"a": np.zeros((3, 2)), "b": np.ones(3)}, {"a": np.ones(4), "s": np.float64(1.0)}):
+            assert shard_draws(same) is same
+        assert shard_draws({}) == {}
+        one = draw_mesh(devices[:1])
+        assert one.devices.size == 1 and shard_draws(tree, one) is tree
+        print("ok")
+        """,
+        {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
+        tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip().endswith("ok")
 
 
 @pytest.mark.parametrize(
@@ -97,8 +130,16 @@ def test_sharded_tuner_batch_equals_one_device(tmp_path, which):
         local_draws, local_keys = jax.device_put((draws, keys), jax.devices()[0])
         sharded = fn(first, nominal, draws.params, problem.scenario, draws.disturbance, keys)
         single = fn(first, nominal, local_draws.params, problem.scenario, local_draws.disturbance, local_keys)
-        for a, b in zip(jax.tree.leaves(sharded[:2]), jax.tree.leaves(single[:2])):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-10, atol=1e-14)
+        # Identical statuses (and every integer), floats to 1e-12 relative: another
+        # per-device batch compiles to another program, so not bit for bit.
+        leaves = list(zip(jax.tree.leaves(sharded[:2]), jax.tree.leaves(single[:2])))
+        assert len(leaves) > 10
+        for a, b in leaves:
+            a, b = np.asarray(a), np.asarray(b)
+            if np.issubdtype(b.dtype, np.floating):
+                np.testing.assert_allclose(a, b, rtol=1e-12, atol=0)
+            else:
+                np.testing.assert_array_equal(a, b)
         print("ok")
         """,
         {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
@@ -106,8 +147,3 @@ def test_sharded_tuner_batch_equals_one_device(tmp_path, which):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.strip().endswith("ok")
-
-
-def test_draw_mesh_spans_every_device():
-    mesh = draw_mesh()
-    assert mesh.devices.size == jax.device_count() and mesh.axis_names == ("draws",)

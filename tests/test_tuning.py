@@ -51,7 +51,7 @@ def tuner(problem):
 def _small_problem(gains_factor: float = 1.0, duration: float = 0.2) -> Problem:
     """The arm-less multirotor; ``gains_factor`` scales its PD gains (0.1: a detuned start)."""
     model, nominal = rise_jax.load_model(NO_ARM)
-    gains = dict(default_gains("rise", model.n_joints))
+    gains = dict(default_gains("rise", model, nominal))
     for name in ("K_up", "K_ud", "K_fp", "K_fd"):
         gains[name] = gains[name] * gains_factor
     settings = SimSettings(duration=duration, saturate=True)
@@ -360,7 +360,7 @@ def test_traced_sign_width_equals_the_static_one():
     from rise_jax.rollout import make_rollout
 
     model, nominal = rise_jax.load_model(NO_ARM)
-    gains, scenario = default_gains("rise", model.n_joints), paper_scenario(2, model.n_joints)
+    gains, scenario = default_gains("rise", model, nominal), paper_scenario(2, model.n_joints)
     smooth = SimSettings(duration=0.2, record=False, control=ControlSettings(sign="smooth", sign_eps=0.05))
     static = jax.jit(make_rollout(model, "rise", smooth))(nominal, nominal, gains, scenario).metrics
     other_width = replace(smooth, control=replace(smooth.control, sign_eps=1.0))
@@ -405,7 +405,7 @@ def test_two_device_run_compiles_the_loss_and_the_evaluation_once(tmp_path):
         from tuning.parametrize import GainParametrization
         assert jax.device_count() == 2
         model, nominal = rise_jax.load_model({str(NO_ARM)!r})
-        gains = default_gains("rise", 0)
+        gains = default_gains("rise", model, nominal)
         problem = Problem(model, nominal, paper_scenario(2, 0), "rise", gains, SimSettings(duration=0.2, saturate=True))
         config = TuneConfig(iterations=3, draws=2, heldout_draws=2, eval_every=1, eps=0.1, eps_final=0.02)
         tuner = Tuner(problem, config, GainParametrization("rise", gains))

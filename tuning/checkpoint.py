@@ -29,7 +29,6 @@ import io
 import json
 import math
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 
@@ -114,17 +113,7 @@ class RunFiles:
         write_text(self.out / "history.csv", buffer.getvalue())
 
     def write_best(self, gains: dict) -> None:
-        """best_gains.json through a temporary file: a reader never sees half of it."""
-        target = self.out / "best_gains.json"
-        fd, tmp = tempfile.mkstemp(dir=self.out, prefix=f".{target.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
-            save_gains(tmp, self.controller, gains)
-            os.replace(tmp, target)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
+        save_gains(self.out / "best_gains.json", self.controller, gains)  # atomic
 
     def save_checkpoint(self, doc: dict, arrays: dict) -> None:
         """Arrays file first, then checkpoint.json (the commit point), both fsynced."""

@@ -19,7 +19,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from rise_jax.dynamics import mass_matrix
 from rise_jax.textfiles import finite_number as _number
@@ -156,9 +155,7 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
         name=str(doc.get("name", Path(source).stem)),
         gravity=gravity,
         origin_xyz=np.array(xyz, dtype=np.float64).reshape(n, 3),
-        # URDF rpy: fixed-axis x, y, z, R = Rz(yaw) Ry(pitch) Rx(roll); scipy's lower-case
-        # "xyz" is that extrinsic sequence.
-        origin_rotation=np.array([Rotation.from_euler("xyz", r).as_matrix() for r in rpy]).reshape(n, 3, 3),
+        origin_rotation=np.array([_rpy_matrix(r) for r in rpy], dtype=np.float64).reshape(n, 3, 3),
         axis=np.array(axes, dtype=np.float64).reshape(n, 3),
         origin_rpy=np.array(rpy, dtype=np.float64).reshape(n, 3),
         input_lower=lower,
@@ -272,3 +269,20 @@ def check_inertia(inertia: np.ndarray, fail) -> None:
     a, b, c = moments
     if a + b < c - tol:
         fail(f"principal moments {moments.tolist()} violate the triangle inequality I1 + I2 >= I3")
+
+
+def _rpy_matrix(rpy) -> np.ndarray:
+    """URDF's RPY rotation, fixed axes x, y, z: R = Rz(yaw) Ry(pitch) Rx(roll), (3, 3).
+
+    The same as scipy's ``Rotation.from_euler("xyz", rpy).as_matrix()`` to 1e-15, but
+    written from the sines and cosines: scipy goes through a quaternion, which rounds a
+    right angle's cos to 2.2e-16 instead of cos(pi/2) = 6.1e-17 (the paper arm's joint 1),
+    and the exact-sign closed loop at the nominal plant amplifies such a change into
+    percent-level differences of its chattering-floor metrics.
+    """
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx

@@ -5,10 +5,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 import rise_jax
 from rise_jax import load_model
-from rise_jax.model import parse_model
+from rise_jax.model import _rpy_matrix, parse_model
 
 DATA = Path(__file__).parent / "data"
 
@@ -22,6 +23,14 @@ def _elementary(axis: int, angle: float) -> np.ndarray:
     r = np.eye(3)
     r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
     return r
+
+
+def test_rpy_matrix_is_scipys_extrinsic_xyz():
+    """The model file's RPY convention against an independent implementation (scipy)."""
+    rng = np.random.default_rng(0)
+    angles = [np.zeros(3), np.array([0.0, np.pi / 2, 0.0]), *rng.uniform(-np.pi, np.pi, (200, 3))]
+    for rpy in angles:
+        np.testing.assert_allclose(_rpy_matrix(rpy), Rotation.from_euler("xyz", rpy).as_matrix(), rtol=0, atol=1e-15)
 
 
 def test_paper_model_matches_table1(paper):

@@ -117,9 +117,9 @@ def table_rows(summaries) -> list[dict]:
             "scenario": s["scenario"], "controller": s["controller"],
             "initial_cost": f"{i['mean_cost']:.4g}", "tuned_cost": f"{t['mean_cost']:.4g}",
             "initial_success": _success(i), "tuned_success": _success(t),
-            "initial_median_final_rms_mm": f"{1e3 * i['median_final_rms_position_error_m']:.2f}",
-            "tuned_median_final_rms_mm": f"{1e3 * t['median_final_rms_position_error_m']:.2f}",
-            "tuned_p95_final_rms_mm": f"{1e3 * t['p95_final_rms_position_error_m']:.2f}",
+            "initial_median_final_rms_mm": f"{1e3 * i['median_final_rms_position_error_norm_m']:.2f}",
+            "tuned_median_final_rms_mm": f"{1e3 * t['median_final_rms_position_error_norm_m']:.2f}",
+            "tuned_p95_final_rms_mm": f"{1e3 * t['p95_final_rms_position_error_norm_m']:.2f}",
             "rollouts": str(s["rollouts"]), "wall_s": f"{s['wall_s']:.0f}",
         })  # fmt: skip
     return rows

@@ -121,10 +121,10 @@ def run_method(tuner, base_config, method, initial, out: Path, scenario_name: st
         "cost_ratio": best["mean_cost"] / c0,
         "rollouts_to_beat_initial": first_rollouts_below(hist, c0),
         "rollouts_to_half_initial": first_rollouts_below(hist, 0.5 * c0),
-        "initial_median_final_rms_mm": 1e3 * initial["median_final_rms_position_error_m"],
-        "tuned_median_final_rms_mm": 1e3 * best["median_final_rms_position_error_m"],
-        "initial_final_rms_xyz_mm": [round(1e3 * v, 3) for v in initial["median_final_rms_position_error_xyz_m"]],
-        "tuned_final_rms_xyz_mm": [round(1e3 * v, 3) for v in best["median_final_rms_position_error_xyz_m"]],
+        "initial_median_final_rms_mm": 1e3 * initial["median_final_rms_position_error_norm_m"],
+        "tuned_median_final_rms_mm": 1e3 * best["median_final_rms_position_error_norm_m"],
+        "initial_final_rms_xyz_mm": [round(1e3 * v, 3) for v in initial["median_final_rms_position_error_m"]],
+        "tuned_final_rms_xyz_mm": [round(1e3 * v, 3) for v in best["median_final_rms_position_error_m"]],
         "initial_success": initial["success_rate"],
         "tuned_success": best["success_rate"],
         "wall_s": wall,
@@ -217,7 +217,7 @@ def eps_sweep(args, out: Path):
         row = {
             "eps": eps, "cosine_to_eps0.01": cos, "grad_norm": float(np.linalg.norm(grads[eps])),
             "initial_heldout_cost": initial["mean_cost"], "tuned_heldout_cost": best["mean_cost"],
-            "tuned_median_final_rms_mm": 1e3 * best["median_final_rms_position_error_m"],
+            "tuned_median_final_rms_mm": 1e3 * best["median_final_rms_position_error_norm_m"],
             "iterations": args.sweep_iterations, "first_grad_s": t_grad, "wall_s": time.perf_counter() - t0,
         }  # fmt: skip
         rows.append(row)

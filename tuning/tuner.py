@@ -17,8 +17,9 @@ import jax
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
+from rise_jax import metrics as schema
 from rise_jax.devices import draw_mesh, shard_draws
-from rise_jax.rollout import OK, SimSettings
+from rise_jax.rollout import OK, STATUS_NAMES, SimSettings
 from rise_jax.statistics import clopper_pearson
 from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
 from tuning.loss import LossConfig, aggregate, make_batch_evaluation, make_batch_loss
@@ -235,25 +236,41 @@ def training_draw_set(problem: Problem, config: TuneConfig, iteration: int = 0):
 
 
 def heldout_report(costs: np.ndarray, metrics, settings: SimSettings, confidence: float = 0.95) -> dict:
+    """report.json block of one gain set on the held-out draws (exact sign).
+
+    Error statistics use the schema's names (rise_jax.metrics): ``median_<metric>`` and
+    ``p95_<metric>`` over the successful draws, for the controllable (estimated-CoM)
+    error, the true-CoM error and the offset floor. With no successful draw they are
+    None ("n/a"), never statistics of failed rollouts.
+    """
     status = np.asarray(metrics.status)
     ok = status == OK
-    final_pos = np.linalg.norm(np.asarray(metrics.final_rms_position_error), axis=-1)
-    final_axes = np.asarray(metrics.final_rms_position_error)
+    values = schema.per_draw(metrics, settings)
     duration = settings.n_steps * settings.control_period
     effort = np.asarray(metrics.integrated_squared_effort)
     low, high = clopper_pearson(int(ok.sum()), int(ok.size), confidence)
-    good = ok if ok.any() else np.ones_like(ok)
-    return {
+
+    def stat(fn, x):
+        x = np.asarray(x)[ok]
+        x = x[np.isfinite(x)] if x.ndim == 1 else x
+        return fn(x).tolist() if len(x) else None
+
+    report = {
         "mean_cost": float(np.mean(costs)),
         "p95_cost": float(np.percentile(costs, 95)),
         "success_rate": float(ok.mean()),
         "success_ci": [low, high],
+        "status_counts": {name: int(np.sum(status == code)) for code, name in enumerate(STATUS_NAMES)},
         "mean_completed_fraction": float(np.mean(np.asarray(metrics.completed_fraction))),
-        "median_final_rms_position_error_m": float(np.median(final_pos[good])),
-        "median_final_rms_position_error_xyz_m": np.median(final_axes[good], axis=0).tolist(),
-        "p95_final_rms_position_error_m": float(np.percentile(final_pos[good], 95)),
-        "peak_abs_input": np.max(np.asarray(metrics.peak_abs_input)[good], axis=0).tolist(),
-        "rms_input_deviation_from_hover": np.sqrt(np.mean(effort[good], axis=0) / duration).tolist(),
-        "saturation_time_s_mean": np.mean(np.asarray(metrics.saturation_time)[good], axis=0).tolist(),
-        "draws": int(ok.size),
     }
+    for name in (schema.HEADLINE, schema.TRUE_ERROR, schema.FLOOR, "final_rms_attitude_error_norm_rad",
+                 "final_rms_joint_error_norm_rad"):  # fmt: skip
+        report[f"median_{name}"] = stat(np.median, values[name])
+        report[f"p95_{name}"] = stat(lambda x: np.percentile(x, 95), values[name])
+    report["median_final_rms_com_estimate_error_m"] = stat(lambda x: np.median(x, axis=0), metrics.final_rms_com_estimate_error)
+    report["median_final_rms_position_error_m"] = stat(lambda x: np.median(x, axis=0), metrics.final_rms_position_error)
+    report["peak_abs_input"] = stat(lambda x: np.max(x, axis=0), metrics.peak_abs_input)
+    report["rms_input_deviation_from_hover"] = stat(lambda x: np.sqrt(np.mean(x, axis=0) / duration), effort)
+    report["saturation_time_s_mean"] = stat(lambda x: np.mean(x, axis=0), metrics.saturation_time)
+    report["draws"] = int(ok.size)
+    return report

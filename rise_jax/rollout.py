@@ -145,6 +145,7 @@ class Metrics(NamedTuple):
     rms_com_estimate_error: jnp.ndarray  # (3,) m, p_hat_c - p_d
     final_rms_com_estimate_error: jnp.ndarray  # (3,) over the final window
     final_rms_com_offset: jnp.ndarray  # (3,) m, p_c - p_hat_c over the final window
+    integrated_squared_com_estimate_error: jnp.ndarray  # (3,) int (p_hat_c - p_d)^2 dt
 
 
 class Trajectory(NamedTuple):
@@ -407,6 +408,7 @@ def _metrics(sums: _Sums, status, fail_step, n, period, n_steps) -> Metrics:
         estimate[:3],
         final_estimate[:3],
         final_estimate[3:],
+        period * sums.estimate_squares[:3],
     )
 
 

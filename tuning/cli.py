@@ -55,6 +55,8 @@ def add_arguments(p) -> None:
     p.add_argument("--fixed-draws", action="store_true", help="one fixed training set instead of fresh draws")
     p.add_argument("--cvar", type=common.unit_interval, default=0.0,
                    help="tail-risk objective: mean of the worst fraction of draws (0: the mean)")  # fmt: skip
+    p.add_argument("--position-error", choices=("estimate", "true"), default="estimate",
+                   help="CoM error the loss scores: the controller's estimated CoM (controllable) or the true CoM")
     p.add_argument("--effort-weight", type=common.nonnegative_float, default=1e-6, help="weight of the input effort")
     p.add_argument("--attitude-weight", type=common.nonnegative_float, default=0.1, help="weight of the attitude error")
     p.add_argument("--joint-weight", type=common.nonnegative_float, default=0.1, help="weight of the joint error")
@@ -104,7 +106,7 @@ def prepare(args):
     loss = common.usage(
         LossConfig, attitude_weight=args.attitude_weight, joint_weight=args.joint_weight,
         effort_weight=args.effort_weight, cvar_alpha=args.cvar,
-        margin_weight=args.margin_weight, failure_cost=args.failure_cost,
+        margin_weight=args.margin_weight, failure_cost=args.failure_cost, position_error=args.position_error,
     )  # fmt: skip
     config = common.usage(
         TuneConfig, method=args.method, iterations=args.iterations, draws=args.draws,

@@ -4,7 +4,8 @@ Per draw, with the rollout's integrated squared errors and efforts,
 
     cost = sum_c w_c int e_c^2 dt  +  w_u sum_j int (u_j - u_hover,j)^2 dt
 
-over the whole-system CoM (x, y, z), the attitude and the joints, plus the
+over the CoM (x, y, z; by default the controller's estimated CoM against p_d, the error
+gains can reduce -- ``LossConfig.position_error``), the attitude and the joints, plus the
 failure-aware terms
 
     + w_s sum_i int v_i^2 dt        (safety margins, every draw)
@@ -51,8 +52,15 @@ class LossConfig:
     cvar_alpha: float = 0.0  # 0: mean over draws; 0 < alpha <= 1: mean of the worst alpha fraction
     failure_cost: float = 1.0  # cost of losing the whole horizon (Table I on scenario 2 costs ~0.01)
     margin_weight: float = 1.0  # w_s, per unit normalised excursion^2 s (0: no safety-margin term)
+    # Which CoM error the position term scores: "estimate" -- the controller's CoM estimate
+    # p_hat_c (nominal parameters, measured q) against p_d, the error gains can reduce; or
+    # "true" -- the true CoM, which adds an offset p_c - p_hat_c set by the draw that no
+    # gain removes (rise_jax.metrics).
+    position_error: str = "estimate"
 
     def __post_init__(self):
+        if self.position_error not in ("estimate", "true"):
+            raise ValueError(f"position_error must be 'estimate' or 'true', got {self.position_error!r}")
         if not _is_number(self.cvar_alpha) or not 0.0 <= self.cvar_alpha <= 1.0:
             raise ValueError(f"cvar_alpha must be in [0, 1], got {self.cvar_alpha!r}")
         position = tuple(self.position_weight) if isinstance(self.position_weight, (tuple, list)) else ()
@@ -74,16 +82,19 @@ def _is_number(value) -> bool:
 
 def draw_cost(metrics, config: LossConfig, n_joints: int):
     """Weighted cost of one rollout from its Metrics (see module docstring)."""
-    sq = metrics.integrated_squared_error
+    sq = metrics.integrated_squared_error  # CoM (3), base (3), attitude (3), joints (n)
+    position = metrics.integrated_squared_com_estimate_error if config.position_error == "estimate" else sq[:3]
     weights = jnp.concatenate(
         [
-            jnp.asarray(config.position_weight, sq.dtype),
-            jnp.zeros(3, sq.dtype),  # base position: not part of the objective (the CoM is)
             jnp.full(3, config.attitude_weight, sq.dtype),
             jnp.full(n_joints, config.joint_weight, sq.dtype),
         ]
     )
-    tracking = jnp.sum(weights * sq) + config.effort_weight * jnp.sum(metrics.integrated_squared_effort)
+    tracking = (
+        jnp.sum(jnp.asarray(config.position_weight, sq.dtype) * position)
+        + jnp.sum(weights * sq[6:])
+        + config.effort_weight * jnp.sum(metrics.integrated_squared_effort)
+    )
     margin = config.margin_weight * jnp.sum(metrics.safety_violation)
     return tracking + margin + config.failure_cost * (1.0 - metrics.completed_fraction)
 

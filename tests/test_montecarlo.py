@@ -18,17 +18,11 @@ import pytest
 
 import rise_jax
 from rise_jax.gains import default_gains
-from rise_jax.montecarlo import (
-    SCALAR_METRICS,
-    draws_table,
-    make_batch_rollout,
-    padded_chunk,
-    run_montecarlo,
-    scalar_metrics,
-    summarize_result,
-)
+from rise_jax.metrics import SCALAR_METRICS, TRUE_ERROR, per_draw, rollout_dict
+from rise_jax.montecarlo import make_batch_rollout, padded_chunk, run_montecarlo
+from rise_jax.montecarlo_report import draws_table, summarize_result
 from rise_jax.references import Scenario, paper_scenario
-from rise_jax.rollout import OK, STATUS_NAMES, SimSettings, make_rollout, metrics_to_dict
+from rise_jax.rollout import OK, STATUS_NAMES, SimSettings, make_rollout
 from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
 
 # Shared with tests/test_montecarlo_cli.py (same compiled program -> persistent-cache hit).
@@ -69,14 +63,47 @@ def _assert_trees_equal(a, b):
         np.testing.assert_array_equal(x, y)
 
 
-def test_result_shape_and_timing(mc6):
+def test_result_shape_and_timing(problem, mc6):
+    """Shapes, the timing identities, and the draws' values against SPEC: masses and principal
+    moments within +-30 % of nominal (the paper's inertias are diagonal, so the draws stay
+    diagonal), link CoMs within +-5 mm, disturbance amplitudes and offsets within +-20 %,
+    phases within +-0.3 rad; every draw different, every run ok from start to end."""
+    _, nominal, _, scenario, _ = problem
     assert mc6.chunk == CHUNK and mc6.n_devices == 1 and mc6.controller == "rise"
     assert np.asarray(mc6.metrics.status).shape == (N_DRAWS,)
     assert np.asarray(mc6.draws.params.link_inertia).shape == (N_DRAWS, 2, 3, 3)
     np.testing.assert_array_equal(mc6.indices, np.arange(N_DRAWS))
-    assert mc6.compile_time_s > 0 and mc6.run_time_s > 0 and mc6.draws_per_second > 0
-    assert mc6.wall_time_s >= mc6.compile_time_s + mc6.run_time_s - 1e-6
-    assert np.all(np.asarray(mc6.metrics.status) == OK)
+    assert mc6.compile_time_s > 0 and mc6.run_time_s > 0
+    assert mc6.wall_time_s == pytest.approx(mc6.compile_time_s + mc6.run_time_s, rel=1e-9)
+    assert mc6.draws_per_second == pytest.approx(N_DRAWS / mc6.run_time_s, rel=1e-12)
+
+    p, tol = mc6.draws.params, 1e-6  # errors are drawn in float32
+    for true, nom in ((p.base_mass, nominal.base_mass), (p.link_mass, nominal.link_mass)):
+        ratio = np.asarray(true) / np.asarray(nom)
+        assert np.all(np.abs(ratio - 1.0) <= 0.3 + tol) and np.unique(ratio).size == ratio.size
+    for true, nom in ((p.base_inertia, nominal.base_inertia), (p.link_inertia, nominal.link_inertia)):
+        true, nom = np.asarray(true), np.broadcast_to(np.asarray(nom), np.shape(true))
+        diag = np.diagonal(true, axis1=-2, axis2=-1)
+        np.testing.assert_allclose(true - diag[..., None] * np.eye(3), 0.0, atol=1e-12)  # still diagonal
+        nom_diag = np.diagonal(nom, axis1=-2, axis2=-1)
+        moving = nom_diag > 0
+        assert np.all(np.abs(diag[moving] / nom_diag[moving] - 1.0) <= 0.3 + tol)
+        assert np.all(diag[~moving] == 0.0)  # link 2 stays a thin rod
+    offset = np.asarray(p.link_com) - np.asarray(nominal.link_com)
+    assert np.all(np.abs(offset) <= SPEC.com_offset * (1 + tol)) and np.max(np.abs(offset)) > 0.5 * SPEC.com_offset
+    d, d0 = mc6.draws.disturbance, scenario.disturbance
+    for true, nom in ((d.amplitude, d0.amplitude), (d.offset, d0.offset)):
+        true, nom = np.asarray(true), np.broadcast_to(np.asarray(nom), np.shape(true))
+        assert np.all(np.abs(true - nom) <= SPEC.disturbance_amplitude * np.abs(nom) * (1 + tol) + 1e-12)
+        assert np.any(true != nom)
+    phase_shift = np.asarray(d.phase) - np.asarray(d0.phase)
+    assert np.all(np.abs(phase_shift) <= SPEC.disturbance_phase * (1 + tol)) and np.any(phase_shift != 0)
+
+    m = mc6.metrics
+    assert np.all(np.asarray(m.status) == OK) and np.all(np.asarray(m.failure_step) == -1)
+    np.testing.assert_array_equal(m.completed_fraction, np.ones(N_DRAWS))
+    assert np.all(np.asarray(m.min_thrust) > 0) and np.all(np.asarray(m.rms_position_error) > 0)
+    assert np.unique(np.asarray(m.tracking_cost)).size == N_DRAWS  # each draw its own plant
 
 
 def test_batch_equals_a_loop_of_single_rollouts(problem, mc6):
@@ -123,10 +150,11 @@ def test_divergent_draws_fail_alone(problem, runner, mc6):
     indefinite = draws._replace(params=draws.params._replace(base_inertia=base_inertia))
     broken = jax.tree.map(np.asarray, runner(indefinite, nominal, gains, scenario.reference))
     assert STATUS_NAMES[int(broken.status[1])] == "nan" and int(broken.failure_step[1]) == 0
-    # No step was applied: thrust extremes are NaN (not +-inf), and null in metrics.json.
-    assert np.isnan(broken.min_thrust[1]) and np.isnan(broken.max_thrust[1])
-    as_json = metrics_to_dict(jax.tree.map(lambda x: x[1], broken))
-    assert as_json["min_thrust_N"] is None and as_json["max_thrust_N"] is None
+    # No step was applied, but the (finite) step-0 command counts: thrust extremes are that one
+    # command (a command with no finite value at all gives NaN, test_failure_status).
+    assert np.isfinite(broken.min_thrust[1]) and broken.min_thrust[1] == broken.max_thrust[1] > 0
+    assert float(broken.completed_fraction[1]) == 0.0
+    as_json = rollout_dict(jax.tree.map(lambda x: x[1], broken), settings)
     json.dumps(as_json, allow_nan=False)  # strict JSON
     clean = jax.tree.map(np.asarray, runner(draws, nominal, gains, scenario.reference))
     mixed = jax.tree.map(np.asarray, runner(bad, nominal, gains, scenario.reference))
@@ -134,7 +162,7 @@ def test_divergent_draws_fail_alone(problem, runner, mc6):
     assert np.all(clean.status == OK)
     for i in (1, 3):
         status, step = int(mixed.status[i]), int(mixed.failure_step[i])
-        assert STATUS_NAMES[status] in ("nan", "attitude-limit", "nonpositive-thrust")
+        assert STATUS_NAMES[status] in ("nan", "attitude-limit", "nonpositive-thrust", "tracking-lost")
         assert 0 < step < settings.n_steps  # fails mid-run, not at the start
         for field in mixed:
             assert np.all(np.isfinite(field[i]))  # metrics up to the failure, no NaN leak
@@ -148,7 +176,7 @@ def test_divergent_draws_fail_alone(problem, runner, mc6):
     assert summary["status_counts"]["ok"] == 2
     steps = mixed.failure_step[[1, 3]] * settings.control_period
     assert summary["failure_time_s"]["max"] == pytest.approx(steps.max())
-    assert summary["metrics"]["final_rms_position_error_m"]["count"] == 2
+    assert summary["metrics"][TRUE_ERROR]["count"] == 2
     header, rows = draws_table(result, model, settings)
     row = dict(zip(header, rows[3]))
     assert row["status"] == STATUS_NAMES[int(mixed.status[3])] and row["failure_step"] == int(mixed.failure_step[3])
@@ -158,14 +186,14 @@ def test_divergent_draws_fail_alone(problem, runner, mc6):
 
 def test_summary_and_table(problem, mc6):
     model, _, _, _, settings = problem
-    summary = summarize_result(mc6, settings, {"final_rms_position_error_m": 0.01}, confidence=0.9)
+    summary = summarize_result(mc6, settings, {TRUE_ERROR: 0.01}, confidence=0.9)
     for key in ("draws", "successes", "success_rate", "success_ci", "confidence", "metrics", "wall_time_s",
                 "draws_per_second", "status_counts", "tolerances"):  # fmt: skip
         assert key in summary
     assert set(summary["metrics"]) == set(SCALAR_METRICS)
-    final = scalar_metrics(mc6.metrics)["final_rms_position_error_m"]
-    assert summary["metrics"]["final_rms_position_error_m"]["median"] == pytest.approx(np.median(final))
-    assert summary["tolerances"]["final_rms_position_error_m"]["successes"] == int(np.sum(final <= 0.01))
+    final = per_draw(mc6.metrics, settings)[TRUE_ERROR]
+    assert summary["metrics"][TRUE_ERROR]["median"] == pytest.approx(np.median(final))
+    assert summary["tolerances"][TRUE_ERROR]["successes"] == int(np.sum(final <= 0.01))
     # RMS of the error norm = sqrt of the sum of the per-axis mean squares.
     np.testing.assert_allclose(final, np.linalg.norm(np.asarray(mc6.metrics.final_rms_position_error), axis=1))
     json.dumps(summary)  # plain JSON types only
@@ -176,7 +204,7 @@ def test_summary_and_table(problem, mc6):
     assert float(first["base_inertia_zz_kgm2"]) == float(mc6.draws.params.base_inertia[0, 2, 2])
     assert float(first["link2_com_x_m"]) == float(mc6.draws.params.link_com[0, 1, 0])
     assert float(first["disturbance_z_offset"]) == float(mc6.draws.disturbance.offset[0, 2])
-    assert float(first["final_rms_position_error_m"]) == float(final[0])
+    assert float(first[TRUE_ERROR]) == float(final[0])
 
 
 def test_measurement_noise_uses_each_draws_own_key(problem, runner):

@@ -168,6 +168,22 @@ def link_frames(model, params, q) -> LinkFrames:
     )
 
 
+def tool_position(model, params, q):
+    """World position of the tool point (the model's ``[tool]``), (3,) m.
+
+    The point ``tool_offset`` fixed in link frame ``tool_link`` (the link frames of the
+    dynamics, :func:`link_frames`; link 0 is the base CoM frame, at p). Defaults: the
+    origin of the last link frame.
+    """
+    n = model.n_joints
+    link = n if model.tool_link is None else int(model.tool_link)
+    offset = np.zeros(3) if model.tool_offset is None else np.asarray(model.tool_offset, np.float64)
+    if link == 0:
+        return q[:3] + times_constant(euler_zyx_matrix(q[3:6]), offset)
+    frames = link_frames(model, params, q)
+    return frames.joint_origin[link - 1] + times_constant(frames.link_rotation[link - 1], offset)
+
+
 def system_com(model, params, q):
     """p_c, the CoM of the whole system in the world frame, (3,) m."""
     frames = link_frames(model, params, q)

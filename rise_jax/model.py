@@ -1,6 +1,7 @@
 """Model files: parse, validate, and split into static structure and physical parameters.
 
-A model file is a small URDF-like TOML document (format in the README, "Model files").
+A model file is a small URDF-like TOML document (format in docs/model.md, "Model files"),
+or a URDF file (``.urdf``, translated to the same document by :mod:`rise_jax.urdf`).
 Loading it gives two objects:
 
 * :class:`ArmModel` -- the static structure (number of joints, joint placements and
@@ -21,8 +22,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from rise_jax.dynamics import mass_matrix
+from rise_jax.inertia import check_inertia
 from rise_jax.textfiles import finite_number as _number
 from rise_jax.textfiles import read_toml
+from rise_jax.urdf import model_document as urdf_model_document
 
 PAPER_MODEL_FILE = "paper_arm.toml"
 
@@ -62,6 +65,9 @@ class ArmModel:
     # Actuator limits (used when a rollout saturates its inputs; see README "Model files").
     input_lower: np.ndarray = None  # (4 + n,) [T_min N; tau_min N m (3); joint tau_min N m (n)]
     input_upper: np.ndarray = None  # (4 + n,)
+    # The tool point (end effector): a point fixed in one link frame ([tool] of a model file).
+    tool_link: int = None  # 1..n: link (joint) index; 0: the base (CoM frame); None: the last link
+    tool_offset: np.ndarray = None  # (3,) m, in that link's frame; None: its origin
 
     @property
     def n_joints(self) -> int:
@@ -85,11 +91,18 @@ def paper_model() -> tuple[ArmModel, PhysicalParams]:
 
 
 def load_model(path) -> tuple[ArmModel, PhysicalParams]:
-    """Read and validate a model file; raises one ``ValueError`` naming file, joint, field."""
+    """Read and validate a model file: TOML, or URDF by the suffix ``.urdf`` (see :mod:`rise_jax.urdf`).
+
+    Raises one ``ValueError`` naming the file and the joint, link or field.
+    """
+    if Path(path).suffix.lower() == ".urdf":
+        doc, source = urdf_model_document(path, default_joint_torque_max=DEFAULT_JOINT_TORQUE_MAX)
+        return parse_model(doc, source=source)
     return parse_model(read_toml(path, "model"), source=str(path))
 
 
-_TOP_KEYS = {"gravity", "base", "joints", "name", "limits"}
+_TOP_KEYS = {"gravity", "base", "joints", "name", "limits", "tool"}
+_TOOL_KEYS = {"link", "offset"}
 _LIMIT_KEYS = {"thrust_min", "thrust_max", "torque_max", "joint_torque_max"}
 # Documented defaults of [limits]: thrust 0..2x hover (nominal total mass), body torque
 # +-[4, 4, 1] N m (a ~2.5 kg quadrotor with 0.25 m arms), joint torque +-5 N m.
@@ -151,6 +164,7 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
     if total <= 0:
         fail("top level", "mass", "total mass must be positive")
     lower, upper = _limits(doc.get("limits", {}), n, gravity * total, lambda f, m: fail("limits", f, m))
+    tool_link, tool_offset = _tool(doc.get("tool", {}), n, lambda f, m: fail("tool", f, m))
     model = ArmModel(
         name=str(doc.get("name", Path(source).stem)),
         gravity=gravity,
@@ -160,6 +174,8 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
         origin_rpy=np.array(rpy, dtype=np.float64).reshape(n, 3),
         input_lower=lower,
         input_upper=upper,
+        tool_link=tool_link,
+        tool_offset=tool_offset,
     )
     params = PhysicalParams(
         base_mass=jnp.asarray(base_mass),
@@ -213,6 +229,17 @@ def _limits(table, n, hover_thrust, fail):
     return lower, upper
 
 
+def _tool(table, n, fail):
+    """(link index, offset) of the tool point from the [tool] table: the last link's origin by default."""
+    if not isinstance(table, dict):
+        fail("tool", "must be a table [tool]")
+    _reject_unknown(table, _TOOL_KEYS, lambda k: fail(k, "unknown key"))
+    link = table.get("link", n)
+    if isinstance(link, bool) or not isinstance(link, int) or not 0 <= link <= n:
+        fail("link", f"must be an integer link index 1..{n} (0: the base), got {link!r}")
+    return link, _vector(table, "offset", fail, default=(0.0, 0.0, 0.0))
+
+
 def _reject_unknown(table, allowed, on_unknown):
     for key in table:
         if key not in allowed:
@@ -255,20 +282,6 @@ def _inertia(table, fail) -> np.ndarray:
         fail("inertia", f"entries must be at most {MAX_INERTIA:g} kg m^2 in size")
     check_inertia(inertia, lambda m: fail("inertia", m))
     return inertia
-
-
-def check_inertia(inertia: np.ndarray, fail) -> None:
-    """Physical inertia: symmetric, PSD, principal moments obey the triangle inequality."""
-    scale = max(float(np.max(np.abs(inertia))), 1e-300)
-    tol = 1e-9 * scale
-    if np.max(np.abs(inertia - inertia.T)) > tol:
-        fail("must be symmetric")
-    moments = np.linalg.eigvalsh(0.5 * (inertia + inertia.T))
-    if moments[0] < -tol:
-        fail(f"must be positive semi-definite (principal moments {moments.tolist()})")
-    a, b, c = moments
-    if a + b < c - tol:
-        fail(f"principal moments {moments.tolist()} violate the triangle inequality I1 + I2 >= I3")
 
 
 def _rpy_matrix(rpy) -> np.ndarray:

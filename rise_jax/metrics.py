@@ -12,7 +12,9 @@ Which CoM error:
     measured q) against p_d: the error the controller tracks and gains can reduce;
   * ``final_rms_com_offset…`` -- p_c − p̂_c, an offset set by the plant's parameters and
     the arm's pose that no gain removes (zero when the plant is the nominal one scaled
-    uniformly, as in the paper's ×1.3).
+    uniformly, as in the paper's ×1.3);
+  * ``…ee_error…`` -- the tool point (the model's ``[tool]``) against where it is on the
+    reference; kinematics is exact, so this is the error the user sees at the tool.
 """
 
 from __future__ import annotations
@@ -44,6 +46,8 @@ VECTOR_METRICS = (
     VectorMetric("final_rms_attitude_error", "rad", "attitude", True),
     VectorMetric("rms_joint_error", "rad", "joint", False),
     VectorMetric("final_rms_joint_error", "rad", "joint", True),
+    VectorMetric("rms_ee_error", "m", "position", False),
+    VectorMetric("final_rms_ee_error", "m", "position", True),
     VectorMetric("max_abs_position_error", "m", "position", False),
 )
 

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from rise_jax.controllers import ControlSettings, make_controller
 from rise_jax.decoupled import decoupled_form
 from rise_jax.dynamics import plant_accelerations
-from rise_jax.kinematics import system_com
+from rise_jax.kinematics import system_com, tool_position
 
 STATUS_NAMES = ("ok", "nan", "attitude-limit", "nonpositive-thrust", "tracking-lost")
 OK, NAN, ATTITUDE_LIMIT, NONPOSITIVE_THRUST, TRACKING_LOST = range(5)
@@ -146,6 +146,10 @@ class Metrics(NamedTuple):
     final_rms_com_estimate_error: jnp.ndarray  # (3,) over the final window
     final_rms_com_offset: jnp.ndarray  # (3,) m, p_c - p_hat_c over the final window
     integrated_squared_com_estimate_error: jnp.ndarray  # (3,) int (p_hat_c - p_d)^2 dt
+    # Tool point (the model's [tool]): its true world position against where it would be
+    # with the arm, attitude and CoM on their references (the nominal model's kinematics).
+    rms_ee_error: jnp.ndarray  # (3,) m
+    final_rms_ee_error: jnp.ndarray  # (3,) m over the final window
 
 
 class Trajectory(NamedTuple):
@@ -159,6 +163,8 @@ class Trajectory(NamedTuple):
     com_desired: jnp.ndarray  # (S, 3) p_d
     q_f_desired: jnp.ndarray  # (S, 4 + n) [z_d; roll_d; pitch_d; yaw_d; theta_d]
     com_estimate: jnp.ndarray  # (S, 3) the controller's CoM estimate (nominal model)
+    tool: jnp.ndarray  # (S, 3) true world position of the tool point
+    tool_desired: jnp.ndarray  # (S, 3) the tool point on the reference (see Metrics.rms_ee_error)
 
 
 class RolloutResult(NamedTuple):
@@ -178,8 +184,8 @@ class _Sums(NamedTuple):
     min_thrust: jnp.ndarray
     max_thrust: jnp.ndarray
     safety: jnp.ndarray  # (3,) sum of the squared normalised margin excursions
-    estimate_squares: jnp.ndarray  # (6,) [p_hat_c - p_d, p_c - p_hat_c]^2
-    final_estimate_squares: jnp.ndarray  # (6,)
+    estimate_squares: jnp.ndarray  # (9,) [p_hat_c - p_d, p_c - p_hat_c, tool - tool_d]^2
+    final_estimate_squares: jnp.ndarray  # (9,)
 
 
 def initial_state(model, params, scenario, t0=0.0):
@@ -270,8 +276,8 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             min_thrust=jnp.full((), jnp.inf, dtype),
             max_thrust=jnp.full((), -jnp.inf, dtype),
             safety=jnp.zeros(3, dtype),
-            estimate_squares=jnp.zeros(6, dtype),
-            final_estimate_squares=jnp.zeros(6, dtype),
+            estimate_squares=jnp.zeros(9, dtype),
+            final_estimate_squares=jnp.zeros(9, dtype),
         )
         bound = settings.max_position_error
         carry0 = (q0, qd0, cstate0, jnp.int32(OK), jnp.int32(-1), sums0)
@@ -301,7 +307,8 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             )
 
             com_hat = log.com_estimate
-            err_hat = jnp.concatenate([com_hat - com_d, com - com_hat])
+            tool, tool_d = _tool_points(model, true_params, nominal_params, q, com_d, log.q_f_desired)
+            err_hat = jnp.concatenate([com_hat - com_d, com - com_hat, tool - tool_d])
 
             ok = (status == OK) & (k < n_steps)
             new_status = _failure_code(q_next, qd_next, u)
@@ -344,7 +351,7 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             fail_step = jnp.where(failing, k, fail_step)
             record = None
             if settings.record:
-                record = Trajectory(t, q, qd, u, com, com_d, log.q_f_desired, log.com_estimate)
+                record = Trajectory(t, q, qd, u, com, com_d, log.q_f_desired, log.com_estimate, tool, tool_d)
             return (q_out, qd_out, cstate_out, status, fail_step, sums), record
 
         if settings.remat_step:
@@ -372,6 +379,16 @@ def _margin_excursion(thrust, roll_pitch, thrust_margin, tilt_margin):
     low_thrust = jax.nn.relu(thrust_margin - thrust) / thrust_margin
     tilt = jax.nn.relu(jnp.abs(roll_pitch) - tilt_margin) / (jnp.pi / 2 - tilt_margin)
     return jnp.concatenate([low_thrust[None], tilt])
+
+
+def _tool_points(model, true_params, nominal_params, q, com_d, q_f_desired):
+    """(true tool position, tool position on the reference): the reference pose has the
+    desired attitude and joints, and its base placed so the nominal CoM sits at p_d."""
+    zero = jnp.zeros(3, q.dtype)
+    pose = jnp.concatenate([zero, q_f_desired[1:4], q_f_desired[4:]])
+    base = com_d - system_com(model, nominal_params, pose)
+    desired = tool_position(model, nominal_params, pose.at[:3].set(base))
+    return tool_position(model, true_params, q), desired
 
 
 def _failure_code(q, qd, u):
@@ -407,8 +424,10 @@ def _metrics(sums: _Sums, status, fail_step, n, period, n_steps) -> Metrics:
         sums.count / n_steps,
         estimate[:3],
         final_estimate[:3],
-        final_estimate[3:],
+        final_estimate[3:6],
         period * sums.estimate_squares[:3],
+        estimate[6:9],
+        final_estimate[6:9],
     )
 
 

@@ -31,6 +31,7 @@ from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
+import scipy.linalg
 
 from rise_jax.decoupled import decoupled_form
 
@@ -56,8 +57,9 @@ class ControlSettings:
         if self.sign not in ("exact", "smooth"):
             raise ValueError(f"sign must be 'exact' or 'smooth', got {self.sign!r}")
         for name in ("dt", "sign_eps", "filter_wn", "filter_zeta"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+            value = getattr(self, name)
+            if not 0 < value < float("inf"):  # rejects nan and inf too
+                raise ValueError(f"{name} must be a finite positive number, got {value}")
 
 
 def make_sign(settings: ControlSettings, eps=None) -> Callable:
@@ -156,22 +158,8 @@ def command_filter_matrices(settings: ControlSettings):
     b = np.array([0.0, wn**2])
     aug = np.zeros((3, 3))
     aug[:2, :2], aug[:2, 2] = a * dt, b * dt
-    phi = _expm(aug)
+    phi = scipy.linalg.expm(aug)
     return phi[:2, :2], phi[:2, 2]
-
-
-def _expm(matrix: np.ndarray) -> np.ndarray:
-    """Matrix exponential by scaling and squaring of a Taylor series (3x3, numpy, float64)."""
-    norm = max(np.linalg.norm(matrix, 1), 1e-300)
-    squarings = max(0, int(np.ceil(np.log2(norm))) + 1)
-    scaled = matrix / 2.0**squarings
-    result, term = np.eye(matrix.shape[0]), np.eye(matrix.shape[0])
-    for k in range(1, 20):
-        term = term @ scaled / k
-        result = result + term
-    for _ in range(squarings):
-        result = result @ result
-    return result
 
 
 class Controller(NamedTuple):

@@ -52,7 +52,7 @@ def evaluate(tuner, gains) -> dict:
     """Held-out style report on ``tuner``'s held-out draws, plus the per-draw final RMS errors."""
     from tuning.optimize import heldout_report
 
-    draws, keys = tuner.heldout
+    draws, keys, _ = tuner.heldout
     p = tuner.problem
     costs, m = tuner.evaluate_fn(gains, p.nominal, draws.params, p.scenario, draws.disturbance, keys)
     report = heldout_report(np.asarray(costs), m, p.settings)

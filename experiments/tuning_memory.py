@@ -81,7 +81,7 @@ def measure(draws: int, duration: float, checkpoint_every: int) -> dict:
                       UncertaintySpec("uniform", 0.3), LossConfig())  # fmt: skip
     tuner = Tuner(problem, TuneConfig(draws=draws, heldout_draws=1), GainParametrization("rise", problem.initial_gains))
     fn = tuner.train_fn(0)
-    d, keys = tuner.training_draws(0)
+    d, keys, _ = tuner.training_draws(0)
     args = (tuner.param.initial_z, nominal, d.params, problem.scenario, d.disturbance, keys)
     t0 = time.perf_counter()
     compiled = fn.lower(*args).compile()

@@ -80,6 +80,7 @@ def run_fingerprint(problem, config, param) -> dict:
         "model": _hash_leaves(_model_leaves(problem.model), problem.nominal),
         "scenario": getattr(problem, "scenario_name", ""),
         "scenario_data": _hash_leaves(problem.scenario),
+        "family": "" if getattr(problem, "family", None) is None else _hash_leaves(problem.family[:2]),
         **config_fields,
         **_flatten("uncertainty", dataclasses.asdict(problem.uncertainty)),
         **_flatten("loss", dataclasses.asdict(problem.loss)),

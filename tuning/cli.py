@@ -21,6 +21,7 @@ from rise_jax import metrics as schema
 from rise_jax.cli import common
 from rise_jax.gains import save_gains, theorem2_violations
 from rise_jax.output_files import write_figure, write_json
+from rise_jax.scenario_family import default_family, load_family
 from tuning.lemma2 import lemma2_floors
 from tuning.loss import LossConfig
 from tuning.optimize import Problem, RunFiles, TuneConfig, Tuner, run_tuning, training_draw_set
@@ -40,6 +41,11 @@ def add_arguments(p) -> None:
     common.add_rollout_flags(p)
     common.add_sampling_flags(p, draws_default=64)
     p.add_argument("--controller", choices=common.CONTROLLERS, default="rise", help="which controller to tune")
+    p.add_argument(
+        "--family", default=None,
+        help="train over a scenario family: a family TOML file (ranges) or 'default' (circles and figure-eights "
+        "at the paper's speeds); held-out draws use unseen trajectories of it, and --scenario is evaluated too",
+    )  # fmt: skip
     p.add_argument("--gains", default=None, help="initial gains JSON (default: the controller's shipped gains)")
     p.add_argument("--init-gains", dest="gains", action=_DeprecatedAlias, help=argparse.SUPPRESS)
     p.add_argument("--method", choices=("adam", "cmaes", "random"), default="adam", help="optimiser")
@@ -116,7 +122,12 @@ def prepare(args):
     )  # fmt: skip
     frozen = tuple(n.strip() for n in args.freeze.split(",") if n.strip())
     bounds = common.usage(parse_bounds, args.bound)
-    problem = Problem(model, nominal, scenario, args.controller, gains, settings, spec, loss)
+    family = None
+    if args.family is not None:
+        family = common.usage(default_family, model.n_joints) if args.family == "default" else common.usage(
+            load_family, args.family, model.n_joints)  # fmt: skip
+    problem = Problem(model, nominal, scenario, args.controller, gains, settings, spec, loss,
+                      scenario_name=str(args.scenario), family=family)  # fmt: skip
     common.usage(GainParametrization, args.controller, gains, frozen=frozen, bounds=bounds)  # names, bounds
 
     def work(out: Path) -> int:
@@ -161,6 +172,10 @@ def prepare(args):
             "uncertainty": asdict(spec),
             "duration_s": settings.duration,
         }
+        if family is not None:
+            report["family"] = args.family
+            report["initial_on_scenario"] = tuner.evaluate_scenario(gains)
+            report["tuned_on_scenario"] = tuner.evaluate_scenario(result["best_gains"])
         if lemma2 is not None:
             projected = {k: v for k, v in param.projected_entries.items() if k in ("Lambda_u3", "Lambda_f3")}
             report["lemma2"] = dict(lemma2, projected=projected)

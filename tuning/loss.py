@@ -38,9 +38,10 @@ import numpy as np
 from rise_jax.references import Scenario
 from rise_jax.rollout import OK, make_rollout
 
-# vmap axes of (z or gains, nominal, draw params, scenario, key): the reference is shared.
-_AXES = (None, None, 0, Scenario(reference=None, disturbance=0), 0)
-_TRAIN_AXES = _AXES + (None,)  # ... and the smooth sign's width
+# vmap axes of (z or gains, nominal, draw params, scenario, key): the reference is shared,
+# or (a scenario family) drawn per draw too.
+def _axes(per_draw_reference: bool):
+    return (None, None, 0, Scenario(reference=0 if per_draw_reference else None, disturbance=0), 0)
 
 
 @dataclass(frozen=True)
@@ -128,11 +129,11 @@ def _batched_scenario(scenario, disturbances):
     return scenario._replace(disturbance=disturbances)
 
 
-def make_batch_loss(model, controller: str, param, settings, config: LossConfig):
+def make_batch_loss(model, controller: str, param, settings, config: LossConfig, per_draw_reference: bool = False):
     """Jitted ``loss_and_grad(z, nominal, draw_params, scenario, disturbances, keys, eps=None)``.
 
     ``draw_params`` / ``disturbances`` / ``keys`` are batched on axis 0 (B draws); the
-    reference is shared. ``eps``, when given, is the smooth sign's width in place of
+    reference is shared, or with ``per_draw_reference`` batched too (a scenario family). ``eps``, when given, is the smooth sign's width in place of
     ``settings.control.sign_eps`` (``settings.control.sign`` must be "smooth"): a traced
     scalar, so one compiled program serves every width of an annealed run (the Tuner
     always passes it). Returns ``(loss, grad_z, BatchInfo)``.
@@ -145,7 +146,7 @@ def make_batch_loss(model, controller: str, param, settings, config: LossConfig)
         cost, finite = _guarded_cost(metrics, config, n)
         return cost, (metrics, finite)
 
-    per_draw = jax.vmap(jax.value_and_grad(one, has_aux=True), in_axes=_TRAIN_AXES)
+    per_draw = jax.vmap(jax.value_and_grad(one, has_aux=True), in_axes=_axes(per_draw_reference) + (None,))
 
     def loss_and_grad(z, nominal, draw_params, scenario, disturbances, keys, eps=None):
         scenarios = _batched_scenario(scenario, disturbances)
@@ -162,8 +163,9 @@ def make_batch_loss(model, controller: str, param, settings, config: LossConfig)
     return jax.jit(loss_and_grad)
 
 
-def make_batch_evaluation(model, controller: str, settings, config: LossConfig):
-    """Jitted ``evaluate(gains, nominal, draw_params, scenario, disturbances, keys) -> (costs, metrics)``."""
+def make_batch_evaluation(model, controller: str, settings, config: LossConfig, per_draw_reference: bool = False):
+    """Jitted ``evaluate(gains, nominal, draw_params, scenario, disturbances, keys) -> (costs, metrics)``
+    (``per_draw_reference``: as :func:`make_batch_loss`)."""
     rollout = make_rollout(model, controller, settings)
     n = model.n_joints
 
@@ -171,7 +173,7 @@ def make_batch_evaluation(model, controller: str, settings, config: LossConfig):
         metrics = rollout(params, nominal, gains, scenario, key).metrics
         return _guarded_cost(metrics, config, n)[0], metrics
 
-    batched = jax.vmap(one, in_axes=_AXES)
+    batched = jax.vmap(one, in_axes=_axes(per_draw_reference))
 
     def evaluate(gains, nominal, draw_params, scenario, disturbances, keys):
         return batched(gains, nominal, draw_params, _batched_scenario(scenario, disturbances), keys)

@@ -20,6 +20,7 @@ from jax.sharding import NamedSharding, PartitionSpec
 from rise_jax import metrics as schema
 from rise_jax.devices import draw_mesh, shard_draws
 from rise_jax.rollout import OK, STATUS_NAMES, SimSettings
+from rise_jax.scenario_family import ScenarioFamily, sample_scenarios
 from rise_jax.statistics import clopper_pearson
 from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
 from tuning.loss import LossConfig, aggregate, make_batch_evaluation, make_batch_loss
@@ -101,6 +102,10 @@ class Problem:
     uncertainty: UncertaintySpec = field(default_factory=UncertaintySpec)
     loss: LossConfig = field(default_factory=LossConfig)
     scenario_name: str = ""  # what the scenario was loaded from ("2", a file path): part of a checkpoint's fingerprint
+    # A scenario family: every training and held-out draw samples its own reference and
+    # disturbance from it (held-out draws from a stream training never uses); the named
+    # ``scenario`` is then evaluated as well (``Tuner.evaluate_scenario``).
+    family: ScenarioFamily | None = None
 
 
 class _LossAtWidth(NamedTuple):
@@ -128,9 +133,11 @@ class Tuner:
         self.problem, self.config, self.param = problem, config, param
         p = problem
         self.sampler = make_batch_sampler(p.nominal, p.scenario.disturbance, p.uncertainty)
-        self.loss_fn = make_batch_loss(p.model, p.controller, param, self.train_settings(), p.loss)
+        family = p.family is not None
+        self.loss_fn = make_batch_loss(p.model, p.controller, param, self.train_settings(), p.loss, family)
         eval_settings = replace(p.settings, record=False, control=replace(p.settings.control, sign="exact"))
-        self.evaluate_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss)
+        self.evaluate_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss, family)
+        self.scenario_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss) if family else None
         self._replicated = NamedSharding(draw_mesh(), PartitionSpec())
         self._called: set = set()  # (program, batch size) run so far; shared by with_config, like the functions
         self._set_streams()
@@ -178,7 +185,10 @@ class Tuner:
         return np.asarray(self.config.eps_at(iteration), dtype=np.asarray(self.param.initial_z).dtype)
 
     def _draws(self, stream: int, count: int):
-        return _draw_set(self.sampler, self.config.seed, stream, count)
+        """(Draws, keys, scenario): the scenario is the problem's, or the family's draws."""
+        p = self.problem
+        dtype = np.asarray(p.nominal.base_mass).dtype
+        return _draw_set(self.sampler, self.config.seed, stream, count, p.scenario, p.family, dtype)
 
     def training_draws(self, iteration: int):
         return self._draws(_training_stream(self.config, iteration), self.config.draws)
@@ -189,39 +199,58 @@ class Tuner:
 
     def loss_and_grad(self, z, iteration: int):
         """(loss, grad, BatchInfo) on iteration's training draws at iteration's width (counted in the budget)."""
-        draws, keys = self.training_draws(iteration)
+        draws, keys, scenario = self.training_draws(iteration)
         self.rollouts += self.config.draws
-        return self.batch_loss(z, draws.params, draws.disturbance, keys, iteration)
+        return self.batch_loss(z, draws.params, draws.disturbance, keys, iteration, scenario)
 
-    def batch_loss(self, z, draw_params, disturbances, keys, iteration: int = 0):
+    def batch_loss(self, z, draw_params, disturbances, keys, iteration: int = 0, scenario=None):
         """The compiled loss on given draws (not counted in the budget), z placed as in the run."""
         p = self.problem
-        return self.loss_fn(self.place(z), p.nominal, draw_params, p.scenario, disturbances, keys, self.eps_value(iteration))
+        scenario = p.scenario if scenario is None else scenario
+        return self.loss_fn(self.place(z), p.nominal, draw_params, scenario, disturbances, keys, self.eps_value(iteration))
 
     def train_cost(self, gains, iteration: int) -> float:
         """Mean training cost (exact sign) of gains on iteration's draws (derivative-free methods)."""
-        draws, keys = self.training_draws(iteration)
+        draws, keys, scenario = self.training_draws(iteration)
         self.rollouts += self.config.draws
         p = self.problem
-        costs, _ = self.evaluate_fn(self.place(gains), p.nominal, draws.params, p.scenario, draws.disturbance, keys)
+        costs, _ = self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys)
         return float(aggregate(costs, p.loss)[0])
 
     def evaluate_heldout(self, gains) -> dict:
-        """Held-out report with the exact sign (not counted in the tuning budget)."""
-        draws, keys = self.heldout
+        """Held-out report with the exact sign (not counted in the tuning budget): the
+        problem's scenario, or with a family, held-out trajectories of the family."""
+        draws, keys, scenario = self.heldout
         p = self.problem
-        costs, m = self.evaluate_fn(self.place(gains), p.nominal, draws.params, p.scenario, draws.disturbance, keys)
+        costs, m = self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys)
+        return heldout_report(np.asarray(costs), m, p.settings)
+
+    def evaluate_scenario(self, gains) -> dict | None:
+        """With a family: the held-out plant draws on the problem's named scenario; else None."""
+        if self.scenario_fn is None:
+            return None
+        p = self.problem
+        draws, keys = _draw_set(self.sampler, self.config.seed, HELD_OUT_STREAM, self.config.heldout_draws)[:2]
+        costs, m = self.scenario_fn(self.place(gains), p.nominal, draws.params, p.scenario, draws.disturbance, keys)
         return heldout_report(np.asarray(costs), m, p.settings)
 
 
-def _draw_set(sampler, seed: int, stream: int, count: int):
-    """(Draws, noise keys) of one stream: draw i depends only on (seed, stream, i)."""
+def _draw_set(sampler, seed: int, stream: int, count: int, scenario=None, family=None, dtype=np.float64):
+    """(Draws, noise keys, scenario) of one stream: draw i depends only on (seed, stream, i).
+
+    With a family, draw i's reference and disturbance are the family's draw i of the
+    stream (the plant's disturbance draw is replaced by it); else the scenario is shared.
+    """
     key = jax.random.fold_in(jax.random.key(seed), stream)
     draws = sampler(key, np.arange(count))
     keys = jax.random.split(jax.random.fold_in(key, 7), count)
-    # Split over the devices (one per CPU core, rise_jax.devices): the jitted batch loss
-    # then runs its shards side by side; the mean over draws is the same either way.
-    return shard_draws((draws, keys))
+    if family is not None:
+        scenario = sample_scenarios(family, jax.random.fold_in(key, 11), np.arange(count), dtype)
+        draws = draws._replace(disturbance=scenario.disturbance)
+        # Split over the devices (one per CPU core, rise_jax.devices): the jitted batch loss
+        # then runs its shards side by side; the mean over draws is the same either way.
+        return shard_draws((draws, keys, scenario))
+    return shard_draws((draws, keys)) + (scenario,)
 
 
 def _training_stream(config: TuneConfig, iteration: int) -> int:
@@ -232,7 +261,7 @@ def training_draw_set(problem: Problem, config: TuneConfig, iteration: int = 0):
     """The training (Draws, keys) a Tuner of ``problem`` / ``config`` uses at ``iteration``
     (available before a Tuner exists: ``--enforce-lemma2`` needs them for the bounds)."""
     sampler = make_batch_sampler(problem.nominal, problem.scenario.disturbance, problem.uncertainty)
-    return _draw_set(sampler, config.seed, _training_stream(config, iteration), config.draws)
+    return _draw_set(sampler, config.seed, _training_stream(config, iteration), config.draws)[:2]
 
 
 def heldout_report(costs: np.ndarray, metrics, settings: SimSettings, confidence: float = 0.95) -> dict:

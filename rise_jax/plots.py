@@ -66,3 +66,25 @@ def plot_tracking_errors(trajectories: dict, path, title: str = "") -> Path:
     axes[0, 0].legend()
     fig.suptitle(title or "tracking errors (p: CoM of the whole system)")
     return write_figure(path, fig, dpi=DPI)
+
+
+def plot_tool_path(trajectories: dict, path, title: str = "") -> Path:
+    """The tool point's path against its reference path, seen from the side (x-z) and
+    from above (x-y); one line per trajectory, the reference dashed."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9.0, 4.2), layout="tight")
+    side, top = fig.subplots(1, 2)
+    for label, traj in trajectories.items():
+        tool, desired = np.asarray(traj.tool), np.asarray(traj.tool_desired)
+        for ax, (i, j) in ((side, (0, 2)), (top, (0, 1))):
+            (line,) = ax.plot(tool[:, i], tool[:, j], label=f"{label}: tool")
+            ax.plot(desired[:, i], desired[:, j], ls="--", color=line.get_color(), alpha=0.7, label=f"{label}: reference")
+    for ax, (a, b), name in ((side, "xz", "side"), (top, "xy", "top")):
+        ax.set_xlabel(f"{a} [m]")
+        ax.set_ylabel(f"{b} [m]")
+        ax.set_title(f"tool path ({name})")
+        ax.set_aspect("equal", adjustable="datalim")
+    side.legend(fontsize=7)
+    fig.suptitle(title or "tool point (the model's [tool])")
+    return write_figure(path, fig, dpi=DPI)

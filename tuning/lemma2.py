@@ -21,11 +21,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from rise_jax.gains import THEOREM2_GAINS, theorem2_floor
 from rise_jax.theory import lemma2_bounds
 from tuning.parametrize import DEFAULT_LOWER, Bounds
 
 LEMMA2_MARGIN = 0.1  # floor = 1.1 x the bound
-THEOREM2_FLOOR = 0.5 * (1 + 0.02)  # GainParametrization's default theorem2_margin
+THEOREM2_FLOOR = theorem2_floor()  # GainParametrization's default margin
 
 
 def lemma2_floors(problem, draws, frozen=(), bounds=None, margin=LEMMA2_MARGIN, time_step=0.01):
@@ -42,7 +43,7 @@ def lemma2_floors(problem, draws, frozen=(), bounds=None, margin=LEMMA2_MARGIN, 
     bounds = dict(bounds or {})
     gains = problem.initial_gains
     lambda2 = {}
-    for name in ("Lambda_u2", "Lambda_f2"):
+    for name in THEOREM2_GAINS:
         value = np.asarray(gains[name], dtype=np.float64)
         if name in frozen:
             lambda2[name] = value

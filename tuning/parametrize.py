@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.gains import GAIN_SPECS
+from rise_jax.gains import GAIN_SPECS, THEOREM2_GAINS, THEOREM2_MARGIN, theorem2_floor
 
 DEFAULT_LOWER = 1e-6
 
@@ -45,7 +45,7 @@ class GainParametrization:
         frozen: tuple[str, ...] = (),
         bounds: dict[str, Bounds] | None = None,
         enforce_theorem2: bool = False,
-        theorem2_margin: float = 0.02,
+        theorem2_margin: float = THEOREM2_MARGIN,
     ):
         if controller not in GAIN_SPECS:
             raise ValueError(f"unknown controller {controller!r}")
@@ -58,9 +58,9 @@ class GainParametrization:
         self.shapes = {name: np.shape(initial[name]) for name in self.names}
         bounds = dict(bounds or {})
         if enforce_theorem2 and controller == "rise":
-            for name in ("Lambda_u2", "Lambda_f2"):
+            for name in THEOREM2_GAINS:
                 old = bounds.get(name, Bounds())
-                bounds[name] = Bounds(np.maximum(old.lower, 0.5 * (1 + theorem2_margin)), old.upper)
+                bounds[name] = Bounds(np.maximum(old.lower, theorem2_floor(theorem2_margin)), old.upper)
         self.bounds = {name: bounds.get(name, Bounds()) for name in self.names}
         self._lower = {}  # name -> flat float64 array of the gain's size
         for name, b in self.bounds.items():

@@ -1,4 +1,4 @@
-"""``rise-jax simulate``: one closed-loop rollout -> metrics.json, trajectory.npz, errors.png.
+"""``rise-jax simulate``: one closed-loop rollout -> metrics.json, trajectory.npz, errors.png, tool.png.
 
 The true plant is the nominal one with masses and inertias scaled by (1 + --scale);
 the controller always uses the nominal parameters.
@@ -15,7 +15,7 @@ import numpy as np
 from rise_jax.cli import common
 from rise_jax.metrics import format_mm, rollout_dict
 from rise_jax.output_files import write_json, write_npz
-from rise_jax.plots import plot_tracking_errors
+from rise_jax.plots import plot_tool_path, plot_tracking_errors
 from rise_jax.rollout import make_rollout
 from rise_jax.uncertainty import scale_params
 
@@ -59,14 +59,19 @@ def prepare(args):
         write_npz(out / "trajectory.npz", {k: np.asarray(v) for k, v in result.trajectory._asdict().items()})
         plot_tracking_errors({args.controller: result.trajectory}, out / "errors.png",
                              title=f"{args.controller}, scenario {args.scenario}")  # fmt: skip
+        plot_tool_path({args.controller: result.trajectory}, out / "tool.png",
+                       title=f"{args.controller}, scenario {args.scenario}: tool point")  # fmt: skip
         window = min(settings.final_window, settings.duration)
         if metrics["status"] != "ok":
             print(f"simulation failed: {metrics['status']} at control step {metrics['failure_step']} "
                   f"(t = {metrics['failure_time_s']:.3f} s)")  # fmt: skip
+        def shown(key):  # a failed rollout's errors describe its last good steps only
+            return format_mm(metrics[key]) if metrics["status"] == "ok" else "n/a"
+
         print(
-            f"{args.controller}: status {metrics['status']}; RMS CoM error over the final {window:g} s: "
-            f"estimated CoM (controllable) {format_mm(metrics['final_rms_com_estimate_error_m'])}, "
-            f"true CoM {format_mm(metrics['final_rms_position_error_m'])}; "
+            f"{args.controller}: status {metrics['status']}; RMS error over the final {window:g} s: "
+            f"estimated CoM (controllable) {shown('final_rms_com_estimate_error_m')}, "
+            f"true CoM {shown('final_rms_position_error_m')}, tool {shown('final_rms_ee_error_m')}; "
             f"compile {compile_s:.1f} s, run {wall:.2f} s -> {out}"
         )
         return 0
@@ -76,7 +81,7 @@ def prepare(args):
 
 COMMAND = common.Command(
     name="simulate",
-    help="one closed-loop rollout -> metrics.json, trajectory.npz, errors.png",
+    help="one closed-loop rollout -> metrics.json, trajectory.npz, errors.png, tool.png",
     description=__doc__,
     add_arguments=add_arguments,
     prepare=prepare,

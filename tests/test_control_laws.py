@@ -6,7 +6,7 @@ at two hand-picked states; a numpy transcription of the equations -- the paper's
 the same sequence and must give the same inputs. The hand version takes only the nominal
 model's eq. (4)-(8) quantities (M_f, C_f, B_f, p_c, p_c'; Proposition 1, tested in
 test_dynamics) from rise_jax; the reference (the paper's scenario 2), the command filter
-(scipy's expm), eq. (9), the laws and their integrators are written out here.
+(in closed form), eq. (9), the laws and their integrators are written out here.
 """
 
 import math
@@ -16,7 +16,6 @@ import jax.extend as jex
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import scipy.linalg
 
 import rise_jax
 from rise_jax.controllers import ControlSettings, make_controller, make_sign
@@ -40,13 +39,14 @@ def scenario2(t):
 
 
 def filter_matrices(settings):
-    """Exact ZOH discretisation of x1' = x2, x2' = -2 zeta wn x2 - wn^2 (x1 - r)."""
-    wn, zeta = settings.filter_wn, settings.filter_zeta
-    aug = np.zeros((3, 3))
-    aug[:2, :2] = [[0.0, 1.0], [-(wn**2), -2 * zeta * wn]]
-    aug[1, 2] = wn**2
-    phi = scipy.linalg.expm(aug * settings.dt)
-    return phi[:2, :2], phi[:2, 2]
+    """Exact ZOH discretisation of x1' = x2, x2' = -wn^2 (x1 - r) - 2 zeta wn x2 for the
+    critically damped filter (zeta = 1, the default), in closed form:
+    Phi = exp(-wn h) [[1 + wn h, h], [-wn^2 h, 1 - wn h]], and x* = [r; 0] is the fixed
+    point, so x+ = Phi x + (I - Phi) [1; 0] r."""
+    wn, h = settings.filter_wn, settings.dt
+    assert settings.filter_zeta == 1.0
+    phi = math.exp(-wn * h) * np.array([[1 + wn * h, h], [-(wn**2) * h, 1 - wn * h]])
+    return phi, (np.eye(2) - phi)[:, 0]
 
 
 def eq9(u_u, thrust_bar, yaw):
@@ -326,7 +326,7 @@ def test_heldout_evaluation_uses_the_exact_sign(no_arm_problem):
     """Tuner.evaluate_fn (held-out reports, derivative-free costs) runs sgn, never tanh, even
     when the problem's settings ask for the smooth sign; the training loss runs tanh."""
     problem, tuner, gains = no_arm_problem
-    draws, keys = tuner.heldout
+    draws, keys, _ = tuner.heldout
     args = (problem.nominal, draws.params, problem.scenario, draws.disturbance, keys)
     evaluation = _primitives(jax.make_jaxpr(tuner.evaluate_fn)(gains, *args))
     assert "sign" in evaluation and "tanh" not in evaluation

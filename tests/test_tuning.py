@@ -115,7 +115,7 @@ def test_batch_loss_gradient_matches_finite_differences(tuner):
 
 def test_divergent_draw_does_not_poison_the_gradient(problem, tuner):
     z = tuner.param.initial_z
-    draws, keys = tuner.training_draws(0)
+    draws, keys, _ = tuner.training_draws(0)
     params = draws.params._replace(link_mass=draws.params.link_mass.at[0].multiply(40.0))
     params = params._replace(base_mass=params.base_mass.at[0].multiply(0.05))
     loss, grad, info = tuner.batch_loss(z, params, draws.disturbance, keys)
@@ -132,7 +132,7 @@ def test_failing_draw_has_a_gradient_that_lowers_its_cost(problem, tuner):
     """Failure-aware loss: a failed draw's cost (tracking up to the failure + safety margins +
     lost horizon) has a finite, nonzero gradient, and a step against it lowers that cost."""
     z = tuner.param.initial_z
-    draws, keys = tuner.training_draws(0)
+    draws, keys, _ = tuner.training_draws(0)
     # A heavy first link on a light base: the thrust command crosses 0 after ~10 steps.
     params = draws.params._replace(
         link_mass=draws.params.link_mass.at[0, 0].multiply(10.0), base_mass=draws.params.base_mass.at[0].multiply(0.5)
@@ -151,13 +151,17 @@ def test_draw_cost_adds_margins_and_lost_horizon():
 
     n = 2
     metrics = SimpleNamespace(
-        integrated_squared_error=jnp.zeros(9 + n).at[0].set(0.5),
+        integrated_squared_error=jnp.zeros(9 + n).at[0].set(9.0).at[3].set(7.0).at[6].set(0.3),  # true CoM, base, roll
+        integrated_squared_com_estimate_error=jnp.zeros(3).at[0].set(0.5),
         integrated_squared_effort=jnp.zeros(4 + n),
         safety_violation=jnp.asarray([0.0, 0.25, 0.0]),
         completed_fraction=jnp.asarray(0.75),
     )
-    config = LossConfig(margin_weight=2.0, failure_cost=4.0)
-    assert float(draw_cost(metrics, config, n)) == pytest.approx(0.5 + 2.0 * 0.25 + 4.0 * 0.25)
+    config = LossConfig(margin_weight=2.0, failure_cost=4.0, attitude_weight=1.0)
+    rest = 0.3 + 2.0 * 0.25 + 4.0 * 0.25  # attitude, margins, lost horizon; the base position never counts
+    assert float(draw_cost(metrics, config, n)) == pytest.approx(0.5 + rest)  # the estimated CoM by default
+    true = LossConfig(margin_weight=2.0, failure_cost=4.0, attitude_weight=1.0, position_error="true")
+    assert float(draw_cost(metrics, true, n)) == pytest.approx(9.0 + rest)
 
 
 @pytest.mark.slow

@@ -92,21 +92,27 @@ def test_rise_default_is_table_i():
         np.testing.assert_allclose(np.asarray(gains[name]), expected, rtol=1e-12, err_msg=name)
 
 
-@pytest.mark.parametrize("controller", CONTROLLERS)
-@pytest.mark.parametrize("n_joints, size", [(4, 8), (0, 4), (1, 5), (2, 6)])
-def test_default_gains_other_arms(controller, n_joints, size):
-    gains = default_gains(controller, n_joints=n_joints)
-    paper = default_gains(controller)
+def gains_for_joints(controller, n_joints):
+    """The shipped gains with the joint entries repeated or dropped: a valid set for n joints."""
+    gains = default_gains(controller)
+    out = {}
     for name, group in GAIN_SPECS[controller].items():
         value = np.asarray(gains[name])
         if group == "f":
-            assert value.shape == (size,), name
-            # z, roll, pitch, yaw and the first joints as shipped; extra joints repeat the last one
-            p = np.asarray(paper[name])
-            expected = np.concatenate([p[:4], [p[4 + min(i, 1)] for i in range(n_joints)]])
-            np.testing.assert_array_equal(value, expected, err_msg=name)
-        else:
-            np.testing.assert_array_equal(value, np.asarray(paper[name]), err_msg=name)
+            value = np.concatenate([value[:4], [value[4 + min(i, 1)] for i in range(n_joints)]])
+        out[name] = jnp.asarray(value)
+    return out
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_default_gains_by_joint_count(controller):
+    """A joint count picks the shipped files only for the paper's 2 joints; any other count
+    is refused with a message naming the way to gains for that arm (no silent padding)."""
+    for name, value in default_gains(controller, 2).items():
+        np.testing.assert_array_equal(np.asarray(value), np.asarray(default_gains(controller)[name]))
+    for n in (0, 1, 4):
+        with pytest.raises(GainsError, match=rf"for the paper's 2-joint arm, not {n} joints; use default_gains"):
+            default_gains(controller, n)
 
 
 def test_default_gains_unknown_controller():
@@ -120,7 +126,7 @@ def test_default_gains_unknown_controller():
 @pytest.mark.parametrize("controller", CONTROLLERS)
 @pytest.mark.parametrize("n_joints", [2, 4, 0])
 def test_save_load_round_trip(tmp_path, controller, n_joints):
-    gains = default_gains(controller, n_joints)
+    gains = gains_for_joints(controller, n_joints)
     # perturb so the round trip is not just the shipped file
     gains = {k: v * (1.0 + 0.01 * i) + 1e-3 for i, (k, v) in enumerate(gains.items())}
     path = tmp_path / f"{controller}.json"
@@ -355,9 +361,9 @@ def test_theorem2_on_table_i_names_exactly_the_joints():
 
 
 def test_theorem2_other_arms_and_controllers():
-    bad = theorem2_violations("rise", default_gains("rise", 4), 4)
+    bad = theorem2_violations("rise", gains_for_joints("rise", 4), 4)
     assert [b.split("=")[0] for b in bad] == [f"Lambda_f2[joint{i}]" for i in range(1, 5)]
-    assert theorem2_violations("rise", default_gains("rise", 0), 0) == []
+    assert theorem2_violations("rise", gains_for_joints("rise", 0), 0) == []
     for controller in ("dob", "asmc"):
         assert theorem2_violations(controller, default_gains(controller), 2) == []
 

@@ -135,7 +135,7 @@ def prepare(args):
         floors = bounds
         if args.enforce_lemma2:
             draws, _ = training_draw_set(problem, config)
-            floors, lemma2 = lemma2_floors(problem, draws, frozen, bounds)
+            floors, lemma2 = common.usage(lemma2_floors, problem, draws, frozen, bounds)
         param = common.usage(
             GainParametrization, args.controller, gains, frozen=frozen, bounds=floors,
             enforce_theorem2=args.enforce_theorem2 or args.enforce_lemma2,

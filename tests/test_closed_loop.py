@@ -218,7 +218,7 @@ def test_checkpointing_changes_memory_not_the_gradient(no_arm):
     checkpointing does not depend on the model.
     """
     model, nominal = no_arm
-    gains = default_gains("rise", model.n_joints)
+    gains = default_gains("rise", model, nominal)
     true = scale_params(nominal, 1.2)
     scenario = paper_scenario(2, model.n_joints)
     base = SimSettings(duration=0.12, record=False, control=ControlSettings(sign="smooth", sign_eps=0.05))

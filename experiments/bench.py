@@ -31,6 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import rise_jax
+from rise_jax.cli.common import positive_float, positive_int
+from rise_jax.cli.main import Parser
 from rise_jax.controllers import ControlSettings
 from rise_jax.devices import host_core_count, shard_draws, use_cpu_cores
 from rise_jax.dynamics import forward_dynamics
@@ -155,26 +157,9 @@ def single_rollout(model, nominal, duration: float, dtype) -> dict:
     return {"duration_s": duration, "dtype": str(jnp.dtype(dtype)), "wall_s": best, "compile_s": first - best}
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with one line on stderr and exit status 2 for any bad option."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    return value
-
-
 def _positive_ints(text: str) -> list[int]:
     try:
-        return [_positive_int(part) for part in text.split(",")]
+        return [positive_int(part) for part in text.split(",")]
     except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(f"must be positive integers separated by commas, got {text!r}") from None
 
@@ -197,22 +182,19 @@ def _check_rollout(duration: float) -> None:
 
 
 def _steps(text: str) -> int:
-    value = _positive_int(text)
+    value = positive_int(text)
     _check_rollout(value * DT)
     return value
 
 
 def _horizon(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
+    value = positive_float(text)
     _check_rollout(value)
     return value
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
+    parser = Parser(
         prog="python -m experiments.bench",
         description=__doc__.splitlines()[0],
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
@@ -223,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--steps", type=_steps, default=1000, help="control steps per measured rollout of (b) and (c)")
     parser.add_argument("--dtypes", type=_dtypes, default="float32,float64", help="comma-separated dtypes of (b), (c)")
-    parser.add_argument("--grad-draws", type=_positive_int, default=16, help="(d): draws of the gradient batch")
+    parser.add_argument("--grad-draws", type=positive_int, default=16, help="(d): draws of the gradient batch")
     parser.add_argument("--grad-duration", type=_horizon, default=2.0, help="(d): horizon of the gradient batch, s")
     parser.add_argument("--skip-extras", action="store_true", help="measure only (a)-(c), not (d) and (e)")
     return parser

@@ -118,26 +118,22 @@ def unit_interval(text: str) -> float:
     return value
 
 
-def positive_int(text: str) -> int:
+def _integer(text: str, low: int, high: int, range_text: str) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
-    if value > 10**9:
-        raise argparse.ArgumentTypeError(f"must be at most 1e9, got {text}")
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"must be {range_text}, got {text}")
     return value
+
+
+def positive_int(text: str) -> int:
+    return _integer(text, 1, 10**9, ">= 1 (and at most 1e9)")
 
 
 def nonnegative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if not 0 <= value <= 2**31 - 1:
-        raise argparse.ArgumentTypeError(f"must be in [0, 2^31 - 1], got {text}")
-    return value
+    return _integer(text, 0, 2**31 - 1, "in [0, 2^31 - 1]")
 
 
 # --- flag groups -------------------------------------------------------------------------

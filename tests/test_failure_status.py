@@ -136,12 +136,14 @@ def test_nan_at_step_zero(problem):
     assert np.isnan(float(m.min_thrust)) and np.isnan(float(m.max_thrust))
 
 
-@pytest.mark.xfail(reason="a dead step's NaN desired attitude leaks into the error sums (0 * NaN)", strict=False)
+@pytest.mark.xfail(reason="dead steps enter the error and effort sums as 0 * value, and 0 * NaN is NaN", strict=False)
 def test_nan_command_does_not_leak_into_error_metrics(problem):
-    """The error sums weight dead steps by 0; a NaN desired attitude (eq. (9) of a NaN
-    command) must not turn them into NaN: no live step, so every error metric is 0."""
+    """The sums weight dead steps by 0; a NaN command (and the NaN desired attitude eq. (9)
+    makes of it) must not turn them into NaN: no live step, so every sum is 0."""
     m = _nan_gain_run(problem)
-    for name in ("rms_attitude_error", "rms_joint_error", "tracking_cost", "integrated_squared_error"):
+    names = ("rms_attitude_error", "final_rms_attitude_error", "rms_joint_error", "tracking_cost",
+             "integrated_squared_error", "integrated_squared_effort")  # fmt: skip
+    for name in names:
         assert np.all(np.asarray(getattr(m, name)) == 0.0), (name, getattr(m, name))
 
 

@@ -142,7 +142,7 @@ def nonnegative_int(text: str) -> int:
 def add_problem_flags(p: argparse.ArgumentParser) -> None:
     """What is simulated: scenario, model, disturbance, horizon, precision."""
     p.add_argument("--scenario", default="2", help="1 (regulation), 2 (circle) or a scenario TOML file")
-    p.add_argument("--model", default=None, help="model TOML file (default: the paper's arm)")
+    p.add_argument("--model", default=None, help="model file, TOML or URDF (default: the paper's arm)")
     p.add_argument("--no-disturbance", action="store_true", help="drop the scenario's disturbance")
     p.add_argument("--duration", type=positive_float, default=None, help="s (default: the scenario file's, else 15)")
     p.add_argument("--float32", action="store_true", help="simulate in float32 (default float64)")

@@ -1,7 +1,7 @@
 """The ``rise-jax`` command: the composition root of the project.
 
 Subcommands are found through the ``rise_jax.commands`` entry-point group (see
-``pyproject.toml``): the library registers ``simulate``, ``montecarlo`` and
+``pyproject.toml``): the library registers ``gains``, ``simulate``, ``montecarlo`` and
 ``check-gains``; the ``tuning`` package registers ``tune``. So the command knows every
 subcommand without the library importing the layers above it.
 

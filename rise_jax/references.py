@@ -5,6 +5,12 @@ so any time derivative is exact: d^j/dt^j sin(w t + f) = w^j sin(w t + f + j pi/
 A :class:`Sinusoids` is a pytree, so references and disturbances can be randomised and
 vmapped like physical parameters.
 
+A reference may also follow data: a :class:`Reference` is a :class:`Sinusoids` plus an
+interpolating :class:`~rise_jax.splines.Spline` (channel by channel, the sum), with the
+same ``derivatives(t, order)`` and ``__call__``. Code that only evaluates a reference
+takes either type; code that reads ``offset`` / ``amplitude`` needs a plain Sinusoids.
+Scenario files without waypoints give a plain Sinusoids (rise_jax.scenario_file).
+
 Reference channels (4 + n): [x, y, z, yaw, joint1..jointn]; x, y, z are the desired
 position of the whole system's CoM (eq. (7) tracks p_c). Disturbance channels (6 + n)
 are a generalised force in q coordinates: [x, y, z, roll, pitch, yaw, joint1..jointn].
@@ -17,6 +23,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
+
+from rise_jax.splines import Spline
 
 
 class Sinusoids(NamedTuple):
@@ -56,10 +64,31 @@ def sinusoids(channels: list[list[tuple[float, float, float]]], offsets=None, dt
     )
 
 
+class Reference(NamedTuple):
+    """A reference that is partly sinusoids and partly a spline through data: their sum.
+
+    Both parts have the same C channels (a scenario file gives each channel to one part,
+    the other is zero there). A pytree like Sinusoids: two References with the same table shapes stack and
+    vmap (a scenario batch cannot mix a Reference with a plain Sinusoids).
+    """
+
+    sinusoids: Sinusoids  # (C,) channels
+    spline: Spline  # (C,) channels
+
+    def derivatives(self, t, order: int = 2):
+        """[x(t), x'(t), ..., x^(order)(t)], each (C,)."""
+        waves = self.sinusoids.derivatives(t, order)
+        data = self.spline.derivatives(t, order)
+        return [a + b for a, b in zip(waves, data)]
+
+    def __call__(self, t):
+        return self.derivatives(t, order=0)[0]
+
+
 class Scenario(NamedTuple):
     """What a rollout tracks and what disturbs it (a pytree; the horizon is a setting)."""
 
-    reference: Sinusoids  # 4 + n channels: CoM x, y, z, yaw, joints
+    reference: Sinusoids | Reference  # 4 + n channels: CoM x, y, z, yaw, joints
     disturbance: Sinusoids  # 6 + n channels: generalised force in q coordinates
 
 

@@ -1,10 +1,13 @@
-"""Scenario files: a reference trajectory and a disturbance, as sums of sinusoids, in TOML.
+"""Scenario files: a reference trajectory and a disturbance, in TOML.
 
-A scenario file describes what a rollout tracks and what disturbs it. Every channel is
+A scenario file describes what a rollout tracks and what disturbs it. A channel is a sum
+of sinusoids,
 
     x_c(t) = offset + sum_k amplitude_k * sin(omega_k * t + phase_k)
 
-(see :mod:`rise_jax.references`), so its time derivatives are exact. Format::
+(see :mod:`rise_jax.references`), or -- reference channels only -- a spline through data
+(waypoints or a CSV time series, see below); either way its time derivatives are exact.
+Format::
 
     duration = 15.0            # optional, s (> 0); a default horizon for the rollout
 
@@ -12,8 +15,14 @@ A scenario file describes what a rollout tracks and what disturbs it. Every chan
     offset = 0.0               # optional, default 0
     terms = [ { amplitude = 1.0, omega = 0.6283185307, phase = 1.5707963 } ]
 
+    [reference.y]              # m: through (0 s, 0 m), (2 s, 0.5 m), (5 s, 0.5 m)
+    waypoints = { t = [0.0, 2.0, 5.0], value = [0.0, 0.5, 0.5] }
+
     [reference.joint1]         # rad
     terms = [ { amplitude = 0.785, frequency_hz = 0.1, phase = 1.5708 } ]
+
+    [reference.joint2]         # rad, from a file next to this one
+    csv = "joint2.csv"
 
     [disturbance.z]            # generalised force in q coordinates, N
     offset = 1.0
@@ -24,8 +33,8 @@ in q coordinates): ``x``, ``y``, ``z`` (N), ``roll``, ``pitch``, ``yaw`` (N m, i
 coordinates), ``joint1`` .. ``jointN`` (N m). N is the number of joints of the arm the
 scenario is loaded for; a channel that is not given is zero.
 
-A channel table has only ``offset`` (a number) and ``terms`` (a list of tables; the
-``[[reference.x.terms]]`` array-of-tables syntax works too). Each term has
+**Sinusoids.** A channel table has ``offset`` (a number) and ``terms`` (a list of tables;
+the ``[[reference.x.terms]]`` array-of-tables syntax works too). Each term has
 
 * ``amplitude`` (required; in the channel's unit),
 * exactly one of ``omega`` (rad/s) or ``frequency_hz`` (Hz, omega = 2 pi frequency_hz),
@@ -33,8 +42,34 @@ A channel table has only ``offset`` (a number) and ``terms`` (a list of tables; 
 * ``phase`` (rad, optional, default 0); ``phase = 1.5707963267948966`` (pi/2) turns the
   sine into a cosine.
 
+**Data** (reference channels only; a disturbance channel is always sinusoids). Instead
+of ``offset``/``terms`` (not together with them), a reference channel has one of
+
+* ``waypoints = { t = [...], value = [...] }`` (or a ``[reference.x.waypoints]`` table
+  with ``t`` and ``value``, handy for long lists): times (s) and values (channel units),
+  the same number of each, at least 2, times strictly increasing;
+* ``csv = "file.csv"``: a path relative to the scenario file, a UTF-8 text file whose
+  first row is the header ``t,value`` and every further row two numbers (time in s,
+  value in channel units), times strictly increasing, at least 2 rows.
+
+The channel is the clamped interpolating spline of degree 7 through the samples
+(:mod:`rise_jax.splines`): it passes through every sample, its derivatives up to order 6
+are continuous between the first and last sample time (the controller needs order 2,
+the theory check's N_d' order 6), and derivatives 1-3 are zero at both ends. Before the
+first and after the last sample it holds the end value with zero derivatives, which is
+C^3 at the ends (orders 4-6 jump to zero there); let the samples span the whole horizon
+(first at or before 0, last at or after ``duration``) so the reference is C^6 over it.
+The clamped ends bring the spline to rest at the first and last sample: data that is
+still moving there is bent over the first few intervals (it still passes through every
+sample), so start a moving reference's samples well before 0. Like any interpolating
+spline it can overshoot between samples (waypoints 0, 0.5, 0.5 at 0, 2, 5 s peak at
+0.68 near 2.9 s); add samples where it must stay put. A scenario with data channels has a
+:class:`~rise_jax.references.Reference` reference (sinusoid channels plus spline
+channels) instead of a plain :class:`~rise_jax.references.Sinusoids`.
+
 All numbers must be finite. Any problem raises one ``ValueError`` whose message names
-the file, the channel and the field, and says how to fix it.
+the file, the channel and the field (and the entry, or the CSV file and line), and says
+how to fix it.
 
 Shipped scenarios (``rise_jax/data/scenarios``, see :func:`shipped_scenario`):
 ``paper_circle.toml`` (section V's scenario 2, identical to ``paper_scenario(2)`` for the
@@ -43,11 +78,20 @@ paper's 2-joint arm) and ``figure_eight.toml`` (a figure-eight in x-y with a yaw
 
 from __future__ import annotations
 
+import csv
 import math
 from importlib import resources
 from pathlib import Path
 
-from rise_jax.references import Scenario, Sinusoids, disturbance_channel_names, reference_channel_names, sinusoids
+from rise_jax.references import (
+    Reference,
+    Scenario,
+    Sinusoids,
+    disturbance_channel_names,
+    reference_channel_names,
+    sinusoids,
+)
+from rise_jax.splines import DEGREE, MIN_POINTS, interpolating_spline
 from rise_jax.textfiles import finite_number as _number
 from rise_jax.textfiles import read_toml
 
@@ -57,6 +101,8 @@ SHIPPED_SCENARIOS = ("paper_circle", "figure_eight")
 
 _TOP_KEYS = ("duration", "reference", "disturbance")
 _CHANNEL_KEYS = ("offset", "terms")
+_DATA_KEYS = ("waypoints", "csv")
+_WAYPOINT_KEYS = ("t", "value")
 _TERM_KEYS = ("amplitude", "omega", "frequency_hz", "phase")
 
 
@@ -72,15 +118,20 @@ def load_scenario(path, n_joints: int, dtype=None) -> tuple[Scenario, float | No
     """Read and validate a scenario file for an arm of ``n_joints`` joints.
 
     Returns ``(scenario, duration)``; ``duration`` (s) is None when the file gives none.
-    Raises one ``ValueError`` naming the file, the channel and the field.
+    Raises one ``ValueError`` naming the file, the channel and the field. CSV files are
+    read relative to the scenario file's folder.
     """
-    return parse_scenario(read_toml(path, "scenario"), n_joints, source=str(path), dtype=dtype)
+    doc = read_toml(path, "scenario")
+    return parse_scenario(doc, n_joints, source=str(path), dtype=dtype, base_dir=Path(path).parent)
 
 
 def parse_scenario(
-    doc: dict, n_joints: int, source: str = "<scenario>", dtype=None
+    doc: dict, n_joints: int, source: str = "<scenario>", dtype=None, base_dir=None
 ) -> tuple[Scenario, float | None]:
-    """Validate a parsed scenario document (the TOML as a dict); see the module docstring."""
+    """Validate a parsed scenario document (the TOML as a dict); see the module docstring.
+
+    ``base_dir``: the folder relative CSV paths are read from (default: the working folder).
+    """
 
     def fail(where, field, msg):
         raise ValueError(f"{source}: {where}: field '{field}': {msg}")
@@ -107,30 +158,51 @@ def parse_scenario(
         "reference": reference_channel_names(n_joints),
         "disturbance": disturbance_channel_names(n_joints),
     }
-    built = {group: _parse_group(doc, group, names, groups, n_joints, fail, dtype) for group, names in groups.items()}
+    base = Path(".") if base_dir is None else Path(base_dir)
+    built = {
+        group: _parse_group(doc, group, names, groups, n_joints, fail, dtype, base) for group, names in groups.items()
+    }
     return Scenario(reference=built["reference"], disturbance=built["disturbance"]), duration
 
 
-def _parse_group(doc, group, names, groups, n_joints, fail, dtype) -> Sinusoids:
+def _parse_group(doc, group, names, groups, n_joints, fail, dtype, base) -> Sinusoids | Reference:
     table = doc.get(group, {})
     if not isinstance(table, dict):
         fail("top level", group, f"must be a table of channels ([{group}.<channel>]), got {table!r}")
+    data_allowed = group == "reference"
     offsets = [0.0] * len(names)
     channels: list[list[tuple[float, float, float]]] = [[] for _ in names]
+    samples: list[tuple[list[float], list[float]] | None] = [None] * len(names)
     for channel, spec in table.items():
         where = f"{group}.{channel}"
         if channel not in names:
             fail(group, channel, _unknown_channel_message(group, channel, names, groups, n_joints))
         if not isinstance(spec, dict):
+            data = " or 'waypoints' / 'csv'" if data_allowed else ""
             fail(
                 where,
                 channel,
-                f"must be a table with 'offset' and/or 'terms' ([{where}]), got {spec!r}",
+                f"must be a table with 'offset' and/or 'terms'{data} ([{where}]), got {spec!r}",
             )
-        for key in spec:
-            if key not in _CHANNEL_KEYS:
-                fail(where, key, "unknown key; a channel table has only 'offset' and 'terms'")
+        _check_channel_keys(spec, where, data_allowed, fail)
         index = names.index(channel)
+        given_data = [key for key in _DATA_KEYS if key in spec]
+        if given_data:
+            given_waves = [key for key in _CHANNEL_KEYS if key in spec]
+            if given_waves:
+                fail(
+                    where,
+                    given_waves[0],
+                    f"a channel is either sinusoids ('offset', 'terms') or data ('{given_data[0]}'), not both; "
+                    "add the sinusoid to the samples instead",
+                )
+            if len(given_data) > 1:
+                fail(where, "csv", "give either 'waypoints' or 'csv', not both")
+            if given_data[0] == "waypoints":
+                samples[index] = _parse_waypoints(spec["waypoints"], where, fail)
+            else:
+                samples[index] = _read_csv(spec["csv"], where, fail, base)
+            continue
         if "offset" in spec:
             offsets[index] = _number(spec["offset"], lambda m: fail(where, "offset", m))
         terms = spec.get("terms", [])
@@ -141,7 +213,120 @@ def _parse_group(doc, group, names, groups, n_joints, fail, dtype) -> Sinusoids:
                 f"must be a list of tables, e.g. terms = [{{ amplitude = 1.0, omega = 1.0 }}], got {terms!r}",
             )
         channels[index] = [_parse_term(term, f"{where}, term {k}", fail) for k, term in enumerate(terms, start=1)]
-    return sinusoids(channels, offsets, dtype=dtype)
+    waves = sinusoids(channels, offsets, dtype=dtype)
+    if all(sample is None for sample in samples):
+        return waves
+    return Reference(sinusoids=waves, spline=interpolating_spline(samples, DEGREE, dtype=dtype))
+
+
+def _check_channel_keys(spec, where, data_allowed, fail):
+    for key in spec:
+        if key in _CHANNEL_KEYS or (data_allowed and key in _DATA_KEYS):
+            continue
+        if key in _DATA_KEYS:
+            msg = "waypoints and csv are for reference channels; a disturbance channel is 'offset' and 'terms'"
+        elif data_allowed:
+            msg = (
+                "unknown key; a channel table has only 'offset' and 'terms' (sinusoids), "
+                "or one of 'waypoints' and 'csv' (a spline through data)"
+            )
+        else:
+            msg = "unknown key; a channel table has only 'offset' and 'terms'"
+        fail(where, key, msg)
+
+
+def _parse_waypoints(spec, where, fail) -> tuple[list[float], list[float]]:
+    example = "waypoints = { t = [0.0, 2.0], value = [0.0, 1.0] }"
+    if not isinstance(spec, dict):
+        fail(where, "waypoints", f"must be a table of two lists, e.g. {example}; got {spec!r}")
+    for key in spec:
+        if key not in _WAYPOINT_KEYS:
+            fail(where, f"waypoints.{key}", "unknown key; waypoints have only 't' (s) and 'value'")
+    columns = {}
+    for key in _WAYPOINT_KEYS:
+        field = f"waypoints.{key}"
+        if key not in spec:
+            fail(where, field, f"missing; e.g. {example}")
+        values = spec[key]
+        if not isinstance(values, list):
+            fail(where, field, f"must be a list of numbers, got {values!r}")
+        columns[key] = [
+            _number(v, lambda m, k=k: fail(where, field, f"entry {k}: {m}")) for k, v in enumerate(values, start=1)
+        ]
+    t, value = columns["t"], columns["value"]
+    if len(value) != len(t):
+        fail(where, "waypoints.value", f"has {len(value)} entries but 't' has {len(t)}; give one value per time")
+    if len(t) < MIN_POINTS:
+        fail(
+            where,
+            "waypoints.t",
+            f"the spline needs at least {MIN_POINTS} waypoints, got {len(t)}; for a constant use 'offset'",
+        )
+    for k in range(1, len(t)):
+        if not t[k] > t[k - 1]:
+            fail(
+                where,
+                "waypoints.t",
+                f"entry {k + 1} (t = {t[k]:g}) is not after entry {k} (t = {t[k - 1]:g}); "
+                "times must be strictly increasing",
+            )
+    return t, value
+
+
+def _read_csv(name, where, fail, base) -> tuple[list[float], list[float]]:
+    if not isinstance(name, str) or not name.strip():
+        fail(where, "csv", f"must be a file name (a string, relative to the scenario file), got {name!r}")
+    path = base / name
+    problem, rows = None, []
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            reader = csv.reader(f)
+            rows = [(reader.line_num, row) for row in reader]
+    except OSError as exc:
+        problem = f"cannot read {path} ({exc.strerror or exc})"
+    except UnicodeDecodeError:
+        problem = f"{path} is not a text file (a CSV file is UTF-8 text)"
+    except csv.Error as exc:
+        problem = f"{path} is not valid CSV ({exc})"
+    if problem is not None:
+        fail(where, "csv", problem)
+    rows = [(line, [cell.strip() for cell in row]) for line, row in rows if any(cell.strip() for cell in row)]
+    header = "t,value"
+    if not rows:
+        fail(where, "csv", f"{path} is empty; it needs the header row '{header}' and at least {MIN_POINTS} rows")
+    line, first = rows[0]
+    if [cell.lower() for cell in first] != ["t", "value"]:
+        fail(where, "csv", f"{path}, line {line}: the first row must be the header '{header}', got {','.join(first)!r}")
+    t, value = [], []
+    for line, row in rows[1:]:
+        at = f"{path}, line {line}"
+        if len(row) != 2:
+            fail(where, "csv", f"{at}: expected 2 columns (t, value), got {len(row)}: {','.join(row)!r}")
+        numbers = [_csv_number(cell, f"{at}: column '{c}'", where, fail) for c, cell in zip(("t", "value"), row)]
+        if t and not numbers[0] > t[-1]:
+            fail(
+                where,
+                "csv",
+                f"{at}: t = {numbers[0]:g} is not after the previous row's t = {t[-1]:g}; "
+                "times must be strictly increasing",
+            )
+        t.append(numbers[0])
+        value.append(numbers[1])
+    if len(t) < MIN_POINTS:
+        fail(where, "csv", f"{path}: the spline needs at least {MIN_POINTS} rows after the header, got {len(t)}")
+    return t, value
+
+
+def _csv_number(cell: str, at: str, where, fail) -> float:
+    try:
+        x = float(cell)
+    except ValueError:
+        x = None
+    if x is None:
+        fail(where, "csv", f"{at} must be a number, got {cell!r}")
+    if not math.isfinite(x):
+        fail(where, "csv", f"{at} must be finite, got {cell!r}")
+    return x
 
 
 def _parse_term(term, where, fail) -> tuple[float, float, float]:

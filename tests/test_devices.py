@@ -121,7 +121,7 @@ def test_sharded_tuner_batch_equals_one_device(tmp_path, which):
         problem = Problem(model=model, nominal=nominal, scenario=paper_scenario(2), controller="rise",
                           initial_gains=gains, settings=SimSettings(duration=0.1, record=False))
         tuner = Tuner(problem, TuneConfig(draws=4, heldout_draws=2), GainParametrization("rise", gains))
-        draws, keys = tuner.training_draws(0)
+        draws, keys, _ = tuner.training_draws(0)
         assert len(draws.params.base_mass.addressable_shards) == 2
         if "{which}" == "gradient":
             fn, first = tuner.train_fn(0), tuner.param.initial_z

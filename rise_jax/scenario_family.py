@@ -224,18 +224,3 @@ def default_family(n_joints: int = 2) -> ScenarioFamily:
     for j in range(n_joints):
         doc["disturbance"][f"joint{j + 1}"] = {"terms": [{"amplitude": [0.005, 0.015], "omega": w}]}
     return parse_family(doc, n_joints, source="default family")
-
-
-def is_family(doc: dict) -> bool:
-    """Whether a parsed scenario document uses ranges (a family) rather than values."""
-
-    def ranged(x):
-        if isinstance(x, list) and len(x) == 2 and all(isinstance(v, (int, float)) for v in x):
-            return True
-        if isinstance(x, dict):
-            return any(k in ("max_speed", "max_acceleration") or ranged(v) for k, v in x.items())
-        if isinstance(x, list):
-            return any(ranged(v) for v in x)
-        return False
-
-    return any(ranged(doc.get(g, {})) for g in ("reference", "disturbance"))

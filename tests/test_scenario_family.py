@@ -6,9 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rise_jax.scenario_family import default_family, is_family, load_family, parse_family, sample_scenarios
+from rise_jax.scenario_family import default_family, load_family, parse_family, sample_scenarios
 from rise_jax.scenario_file import load_scenario, shipped_scenario
-from rise_jax.textfiles import read_toml
 
 
 def test_a_scenario_file_is_a_point_family():
@@ -18,7 +17,6 @@ def test_a_scenario_file_is_a_point_family():
     drawn = sample_scenarios(family, jax.random.key(0), [3])
     for a, b in zip(jax.tree.leaves(scenario), jax.tree.leaves(drawn)):
         np.testing.assert_allclose(np.asarray(b)[0], np.asarray(a), rtol=0, atol=1e-15)
-    assert not is_family(read_toml(path, "scenario"))
 
 
 def test_samples_lie_in_their_ranges_and_under_the_caps():

@@ -158,7 +158,7 @@ class Trajectory(NamedTuple):
     t: jnp.ndarray  # (S,) s
     q: jnp.ndarray  # (S, 6 + n)
     qd: jnp.ndarray  # (S, 6 + n)
-    u: jnp.ndarray  # (S, 4 + n) applied input [T; tau_phi; tau_theta]
+    u: jnp.ndarray  # (S, 4 + n) commanded input [T; tau_phi; tau_theta]; the plant gets clip(u, [limits]) when saturating
     com: jnp.ndarray  # (S, 3) true CoM of the whole system
     com_desired: jnp.ndarray  # (S, 3) p_d
     q_f_desired: jnp.ndarray  # (S, 4 + n) [z_d; roll_d; pitch_d; yaw_d; theta_d]
@@ -326,12 +326,15 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             excursion = _margin_excursion(u[0], q[3:5], thrust_margin, settings.tilt_margin)
             safety = jnp.where(ok & jnp.all(jnp.isfinite(excursion)), sums.safety + excursion**2, sums.safety)
             commanded = ok & jnp.isfinite(u[0])
+            final = in_final > 0
+            # where(), not a product with the 0/1 weights: a NaN of a dead step must not leak.
+            add = lambda total, x, on=live: jnp.where(on, total + x, total)  # noqa: E731
             sums = _Sums(
-                effort=sums.effort + weight * (u - hover) ** 2,
+                effort=add(sums.effort, (u - hover) ** 2),
                 peak_input=jnp.where(live, jnp.maximum(sums.peak_input, jnp.abs(u)), sums.peak_input),
-                saturated=sums.saturated + weight * outside,
-                squares=sums.squares + weight * err**2,
-                final_squares=sums.final_squares + in_final * err**2,
+                saturated=add(sums.saturated, outside),
+                squares=add(sums.squares, err**2),
+                final_squares=add(sums.final_squares, err**2, final),
                 count=sums.count + weight,
                 final_count=sums.final_count + in_final,
                 max_abs_position=jnp.where(
@@ -341,8 +344,8 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
                 min_thrust=jnp.where(commanded, jnp.minimum(sums.min_thrust, u[0]), sums.min_thrust),
                 max_thrust=jnp.where(commanded, jnp.maximum(sums.max_thrust, u[0]), sums.max_thrust),
                 safety=safety,
-                estimate_squares=sums.estimate_squares + weight * err_hat**2,
-                final_estimate_squares=sums.final_estimate_squares + in_final * err_hat**2,
+                estimate_squares=add(sums.estimate_squares, err_hat**2),
+                final_estimate_squares=add(sums.final_estimate_squares, err_hat**2, final),
             )
             keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(live, a, b), new, old)  # noqa: E731
             q_out, qd_out = keep(q_next, q), keep(qd_next, qd)

@@ -136,7 +136,6 @@ def test_nan_at_step_zero(problem):
     assert np.isnan(float(m.min_thrust)) and np.isnan(float(m.max_thrust))
 
 
-@pytest.mark.xfail(reason="dead steps enter the error and effort sums as 0 * value, and 0 * NaN is NaN", strict=False)
 def test_nan_command_does_not_leak_into_error_metrics(problem):
     """The sums weight dead steps by 0; a NaN command (and the NaN desired attitude eq. (9)
     makes of it) must not turn them into NaN: no live step, so every sum is 0."""

@@ -34,6 +34,9 @@ def pytest_configure(config):
         path = Path(tempfile.gettempdir()) / f"rise_jax_test_jax_cache_{os.getuid()}"
         path.mkdir(exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
+    # The CLI's own cache setting (rise_jax.cli.cache) points at the same folder, so a
+    # command run in-process or in a subprocess shares the suite's compiled programs.
+    os.environ["RISE_JAX_CACHE_DIR"] = str(path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 

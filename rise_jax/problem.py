@@ -39,14 +39,20 @@ def resolve_model(model=None) -> tuple[ArmModel, PhysicalParams]:
     return load_model(_existing_file(model, "--model", "model"))
 
 
-def resolve_scenario(scenario, n_joints: int, disturbance: bool = True) -> tuple[Scenario, float | None]:
-    """"1" / "2" (the paper's), a scenario TOML path, or a Scenario; returns (scenario, file duration)."""
+def resolve_scenario(
+    scenario, n_joints: int, disturbance: bool = True, model=None, nominal=None
+) -> tuple[Scenario, float | None]:
+    """"1" / "2" (the paper's), a scenario TOML path, or a Scenario; returns (scenario, file duration).
+
+    ``model``, ``nominal``: the arm, needed by a scenario file with ``[end_effector]``.
+    """
     if isinstance(scenario, Scenario):
         return scenario, None
     text = str(scenario)
     if text in PAPER_SCENARIOS:
         return paper_scenario(int(text), n_joints, disturbance=disturbance), None
-    result, duration = load_scenario(_existing_file(text, "--scenario", "scenario"), n_joints)
+    path = _existing_file(text, "--scenario", "scenario")
+    result, duration = load_scenario(path, n_joints, model=model, nominal=nominal)
     if not disturbance:
         d = result.disturbance
         result = result._replace(disturbance=d._replace(offset=d.offset * 0, amplitude=d.amplitude * 0))
@@ -69,7 +75,7 @@ def resolve_gains(controller: str, gains, model: ArmModel, nominal: PhysicalPara
 def load_problem(model=None, scenario="2", disturbance: bool = True) -> Problem:
     """Model and scenario together (the scenario is checked against the model's joint count)."""
     arm, nominal = resolve_model(model)
-    resolved, file_duration = resolve_scenario(scenario, arm.n_joints, disturbance)
+    resolved, file_duration = resolve_scenario(scenario, arm.n_joints, disturbance, arm, nominal)
     return Problem(arm, nominal, resolved, file_duration or DEFAULT_DURATION)
 
 

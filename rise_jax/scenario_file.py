@@ -67,6 +67,22 @@ spline it can overshoot between samples (waypoints 0, 0.5, 0.5 at 0, 2, 5 s peak
 :class:`~rise_jax.references.Reference` reference (sinusoid channels plus spline
 channels) instead of a plain :class:`~rise_jax.references.Sinusoids`.
 
+**End effector.** Instead of joint channels, a scenario may give the tool's world path
+(the model's ``[tool]`` point, m) as waypoints; the joints then come from inverse
+kinematics (:mod:`rise_jax.inverse_kinematics`), and loading needs the arm
+(``load_scenario(path, n_joints, model=..., nominal=...)``)::
+
+    [end_effector]
+    waypoints = { t = [0.0, 1.0, 2.0], x = [...], y = [...], z = [...] }
+    theta0 = [0.0, 0.6, 0.8]   # optional, rad: the first solve's start (default zeros)
+
+Each coordinate is a degree-7 clamped spline through its waypoints, like a ``waypoints``
+channel. The CoM and yaw reference channels are given as usual; ``joint`` channels are
+not (the IK gives them). The joints are solved for the hover pose (roll = pitch = 0, the
+nominal CoM at the reference) on a grid over [0, ``duration``] (the last waypoint time
+when the file gives no duration), and hold their end values after it. A point out of
+reach is a ``ValueError`` naming the first time it fails.
+
 All numbers must be finite. Any problem raises one ``ValueError`` whose message names
 the file, the channel and the field (and the entry, or the CSV file and line), and says
 how to fix it.
@@ -83,6 +99,7 @@ import math
 from importlib import resources
 from pathlib import Path
 
+from rise_jax.inverse_kinematics import end_effector_reference
 from rise_jax.references import (
     Reference,
     Scenario,
@@ -99,7 +116,9 @@ __all__ = ["load_scenario", "parse_scenario", "shipped_scenario", "SHIPPED_SCENA
 
 SHIPPED_SCENARIOS = ("paper_circle", "figure_eight")
 
-_TOP_KEYS = ("duration", "reference", "disturbance")
+_TOP_KEYS = ("duration", "reference", "disturbance", "end_effector")
+_END_EFFECTOR_KEYS = ("waypoints", "theta0")
+_TOOL_WAYPOINT_KEYS = ("t", "x", "y", "z")
 _CHANNEL_KEYS = ("offset", "terms")
 _DATA_KEYS = ("waypoints", "csv")
 _WAYPOINT_KEYS = ("t", "value")
@@ -114,23 +133,27 @@ def shipped_scenario(name: str) -> Path:
     return Path(str(resources.files("rise_jax.data") / "scenarios" / f"{stem}.toml"))
 
 
-def load_scenario(path, n_joints: int, dtype=None) -> tuple[Scenario, float | None]:
+def load_scenario(path, n_joints: int, dtype=None, model=None, nominal=None) -> tuple[Scenario, float | None]:
     """Read and validate a scenario file for an arm of ``n_joints`` joints.
 
     Returns ``(scenario, duration)``; ``duration`` (s) is None when the file gives none.
     Raises one ``ValueError`` naming the file, the channel and the field. CSV files are
-    read relative to the scenario file's folder.
+    read relative to the scenario file's folder. ``model`` and ``nominal`` (the arm and
+    its nominal parameters) are needed by an ``[end_effector]`` scenario only.
     """
     doc = read_toml(path, "scenario")
-    return parse_scenario(doc, n_joints, source=str(path), dtype=dtype, base_dir=Path(path).parent)
+    return parse_scenario(
+        doc, n_joints, source=str(path), dtype=dtype, base_dir=Path(path).parent, model=model, nominal=nominal
+    )
 
 
 def parse_scenario(
-    doc: dict, n_joints: int, source: str = "<scenario>", dtype=None, base_dir=None
+    doc: dict, n_joints: int, source: str = "<scenario>", dtype=None, base_dir=None, model=None, nominal=None
 ) -> tuple[Scenario, float | None]:
     """Validate a parsed scenario document (the TOML as a dict); see the module docstring.
 
     ``base_dir``: the folder relative CSV paths are read from (default: the working folder).
+    ``model``, ``nominal``: the arm, for an ``[end_effector]`` scenario (inverse kinematics).
     """
 
     def fail(where, field, msg):
@@ -146,7 +169,11 @@ def parse_scenario(
             hint = ""
             if key in ("references", "disturbances", "ref", "dist"):
                 hint = f" (did you mean [{'reference' if key.startswith('ref') else 'disturbance'}]?)"
-            fail("top level", key, f"unknown key{hint}; the top level has only 'duration', [reference], [disturbance]")
+            fail(
+                "top level",
+                key,
+                f"unknown key{hint}; the top level has only 'duration', [reference], [disturbance], [end_effector]",
+            )
 
     duration = None
     if "duration" in doc:
@@ -162,7 +189,62 @@ def parse_scenario(
     built = {
         group: _parse_group(doc, group, names, groups, n_joints, fail, dtype, base) for group, names in groups.items()
     }
-    return Scenario(reference=built["reference"], disturbance=built["disturbance"]), duration
+    scenario = Scenario(reference=built["reference"], disturbance=built["disturbance"])
+    if "end_effector" in doc:
+        scenario = _end_effector(doc, scenario, duration, n_joints, model, nominal, fail, dtype)
+    return scenario, duration
+
+
+def _end_effector(doc, scenario, duration, n_joints, model, nominal, fail, dtype) -> Scenario:
+    """The scenario with its joint channels from inverse kinematics of [end_effector]."""
+    spec = doc["end_effector"]
+    example = "waypoints = { t = [0.0, 2.0], x = [0.0, 0.1], y = [0.0, 0.0], z = [-0.3, -0.3] }"
+    if not isinstance(spec, dict):
+        fail("top level", "end_effector", f"must be a table [end_effector] with {example}; got {spec!r}")
+    for key in spec:
+        if key not in _END_EFFECTOR_KEYS:
+            fail("end_effector", key, "unknown key; [end_effector] has only 'waypoints' and 'theta0'")
+    given = [name for name in reference_channel_names(n_joints)[4:] if name in doc.get("reference", {})]
+    if given:
+        fail(f"reference.{given[0]}", given[0], "the joints come from [end_effector] (inverse kinematics); remove it")
+    if model is None or nominal is None:
+        fail(
+            "top level",
+            "end_effector",
+            "joint references from an end-effector path need the arm: "
+            "load_scenario(path, n_joints, model=model, nominal=nominal_params)",
+        )
+    if model.n_joints != n_joints:
+        fail("top level", "end_effector", f"the model has {model.n_joints} joints, the scenario is for {n_joints}")
+    waypoints = spec.get("waypoints")
+    if not isinstance(waypoints, dict):
+        fail("end_effector", "waypoints", f"missing or not a table; e.g. {example}")
+    for key in waypoints:
+        if key not in _TOOL_WAYPOINT_KEYS:
+            fail("end_effector", f"waypoints.{key}", "unknown key; waypoints have only 't' (s) and 'x', 'y', 'z' (m)")
+    for key in _TOOL_WAYPOINT_KEYS:
+        if key not in waypoints:
+            fail("end_effector", f"waypoints.{key}", f"missing; e.g. {example}")
+    samples = [
+        _parse_waypoints({"t": waypoints["t"], "value": waypoints[c]}, f"end_effector ({c})", fail) for c in "xyz"
+    ]
+    theta0 = None
+    if "theta0" in spec:
+        values = spec["theta0"]
+        if not isinstance(values, list) or len(values) != n_joints:
+            fail("end_effector", "theta0", f"must be a list of {n_joints} numbers (rad), got {values!r}")
+        theta0 = [_number(v, lambda m: fail("end_effector", "theta0", m)) for v in values]
+    tool = interpolating_spline(samples, DEGREE)
+    t_end = duration if duration is not None else samples[0][0][-1]
+    if not t_end > 0:
+        fail("end_effector", "waypoints.t", "the last waypoint must be after t = 0 when the file gives no duration")
+    try:
+        reference, _ = end_effector_reference(model, nominal, tool, scenario.reference, t_end, theta0=theta0)
+    except ValueError as e:
+        fail("end_effector", "waypoints", str(e))
+    if dtype is not None:
+        reference = Reference(*(type(part)(*(a.astype(dtype) for a in part)) for part in reference))
+    return scenario._replace(reference=reference)
 
 
 def _parse_group(doc, group, names, groups, n_joints, fail, dtype, base) -> Sinusoids | Reference:

@@ -28,6 +28,7 @@ from rise_jax.inverse_kinematics import (
 from rise_jax.model import PAPER_MODEL_FILE, parse_model
 from rise_jax.references import Reference, Scenario, sinusoids
 from rise_jax.rollout import OK, SimSettings, _tool_points, make_rollout
+from rise_jax.scenario_file import load_scenario
 from rise_jax.splines import interpolating_spline
 from rise_jax.textfiles import read_toml
 
@@ -193,3 +194,34 @@ def test_closed_loop_tracks_an_ik_reference(arm3):
     metrics = run(nominal, nominal, default_gains("rise", model, nominal), scenario).metrics
     assert int(metrics.status) == OK
     assert float(jnp.linalg.norm(metrics.rms_ee_error)) < 1e-3, metrics.rms_ee_error
+
+
+def test_scenario_file_end_effector_waypoints(arm3, tmp_path):
+    """[end_effector] waypoints plus CoM channels: the joints come from IK, the tool passes
+    through every waypoint; without the arm, or with a joint channel too, a clear error."""
+    model, nominal = arm3[0], arm3[1]
+    p0 = np.asarray(hover_tool_position(model, nominal, jnp.asarray(THETA0), jnp.zeros(3), 0.0))
+    t = [0.0, 0.2, 0.4, 0.6]
+    path = p0[:, None] + np.array([[0.0, 0.01, 0.03, 0.03], [0.0, 0.0, -0.02, -0.02], [0.0, 0.01, 0.01, 0.01]])
+    x, y, z = (", ".join(f"{v:.17g}" for v in row) for row in path)
+    text = f"""duration = 0.5
+
+[reference.x]
+terms = [ {{ amplitude = 0.02, omega = 1.0 }} ]
+
+[end_effector]
+waypoints = {{ t = [0.0, 0.2, 0.4, 0.6], x = [{x}], y = [{y}], z = [{z}] }}
+theta0 = [0.0, 0.6, 0.8]
+"""
+    file = tmp_path / "ee.toml"
+    file.write_text(text)
+    scenario, duration = load_scenario(file, 3, model=model, nominal=nominal)
+    assert duration == 0.5 and isinstance(scenario.reference, Reference)
+    for k, tk in enumerate(t[:3]):
+        tool = _fk(model, nominal, scenario.reference, scenario.reference(tk)[4:], tk)
+        np.testing.assert_allclose(tool, path[:, k], rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match=r"end_effector.*need the arm"):
+        load_scenario(file, 3)
+    file.write_text(text + "\n[reference.joint2]\noffset = 0.1\n")
+    with pytest.raises(ValueError, match=r"reference.joint2.*the joints come from \[end_effector\]"):
+        load_scenario(file, 3, model=model, nominal=nominal)

@@ -24,7 +24,8 @@ from rise_jax.dynamics import (
     mass_matrix,
 )
 from rise_jax.gains import default_gains, load_gains, save_gains
-from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix, system_com
+from rise_jax.inverse_kinematics import end_effector_scenario
+from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix, system_com, tool_position
 from rise_jax.metrics import rollout_dict
 from rise_jax.model import ArmModel, PhysicalParams, load_model, paper_model
 from rise_jax.montecarlo import MonteCarloResult, run_montecarlo
@@ -53,6 +54,7 @@ __all__ = [
     "decoupled_accelerations",
     "decoupled_form",
     "default_gains",
+    "end_effector_scenario",
     "energy",
     "euler_rate_matrix",
     "euler_zyx_matrix",
@@ -77,4 +79,5 @@ __all__ = [
     "simulate",
     "split_disturbance",
     "system_com",
+    "tool_position",
 ]

@@ -101,6 +101,7 @@ def test_float32_z_gives_float32_gains():
     assert {str(np.asarray(v).dtype) for name, v in gains.items() if name in param.names} == {"float32"}
 
 
+@pytest.mark.slow  # 7 entries x 2 evaluations; the fast FD check is test_closed_loop's gradient test
 def test_batch_loss_gradient_matches_finite_differences(tuner):
     """d(mean loss)/dz, smooth sign, f64: central differences to 1e-4 relative on several entries."""
     z = tuner.param.initial_z

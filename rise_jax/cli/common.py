@@ -163,6 +163,11 @@ def add_rollout_flags(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def add_saturation_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--saturate", action="store_true",
+                   help="clip the applied input to the model's [limits] (tune clips unless --no-saturation)")
+
+
 def add_sign_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sign", choices=("exact", "smooth"), default="exact", help="sign function of the robust terms")
     p.add_argument("--eps", type=positive_float, default=1e-2, help="width of the smooth sign tanh(x/eps)")
@@ -239,6 +244,7 @@ def rollout_settings(args, duration: float, **overrides):
             control_every=args.control_every,
             control=control,
             max_position_error=args.max_position_error,
+            saturate=getattr(args, "saturate", False),
         )
         settings = replace(settings, **overrides)
         check_settings_horizon(settings)

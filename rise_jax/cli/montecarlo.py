@@ -32,6 +32,7 @@ def add_arguments(p) -> None:
     common.add_problem_flags(p)
     common.add_rollout_flags(p)
     common.add_sign_flags(p)
+    common.add_saturation_flag(p)
     common.add_sampling_flags(p, draws_default=None)
     p.add_argument("--controller", default="rise", help="rise, dob, asmc or a comma list (rise,dob,asmc)")
     p.add_argument("--gains", default=None, help="gains JSON, one per controller (comma list, same order)")

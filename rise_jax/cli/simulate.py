@@ -24,6 +24,7 @@ def add_arguments(p) -> None:
     common.add_problem_flags(p)
     common.add_rollout_flags(p)
     common.add_sign_flags(p)
+    common.add_saturation_flag(p)
     p.add_argument("--controller", choices=common.CONTROLLERS, default="rise", help="which controller")
     p.add_argument("--gains", default=None, help="gains JSON (default: the controller's shipped gains)")
     p.add_argument(

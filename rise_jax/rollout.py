@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from rise_jax.controllers import ControlSettings, make_controller
+from rise_jax.gains import GAIN_SPECS
 from rise_jax.decoupled import decoupled_form
 from rise_jax.dynamics import plant_accelerations
 from rise_jax.kinematics import system_com, tool_position
@@ -255,6 +256,7 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
         return x[: model.n_dof], x[model.n_dof :]
 
     def run(true_params, nominal_params, gains, scenario, key=None, sign_eps=None):
+        check_inputs(model, controller, gains, scenario)
         ctrl = base_ctrl.with_sign_eps(sign_eps)
         dtype = true_params.base_mass.dtype
         if noisy and key is None:
@@ -382,6 +384,32 @@ def _margin_excursion(thrust, roll_pitch, thrust_margin, tilt_margin):
     low_thrust = jax.nn.relu(thrust_margin - thrust) / thrust_margin
     tilt = jax.nn.relu(jnp.abs(roll_pitch) - tilt_margin) / (jnp.pi / 2 - tilt_margin)
     return jnp.concatenate([low_thrust[None], tilt])
+
+
+def check_inputs(model, controller: str, gains: dict, scenario) -> None:
+    """Gains and scenario against the model's channels, in the model's terms, before any
+    array arithmetic could fail with a bare shape error (shapes are static under jit/vmap)."""
+    n = model.n_joints
+    sizes = {"u": 2, "f": 4 + n, "scalar": None}
+    for name, group in GAIN_SPECS[controller].items():
+        if name not in gains:
+            raise ValueError(f"{controller} gains miss {name!r}; build them with default_gains({controller!r}, model, params)")
+        shape = jnp.shape(gains[name])
+        want = () if sizes[group] is None else (sizes[group],)
+        if shape != want:
+            raise ValueError(
+                f"{controller} gain {name} has shape {shape}, but this {n}-joint arm needs {want}; build gains for "
+                f"the model with default_gains({controller!r}, model, params) or `rise-jax gains --model FILE`"
+            )
+    reference = scenario.reference.sinusoids if hasattr(scenario.reference, "sinusoids") else scenario.reference
+    for part, channels, names in ((reference, 4 + n, "reference (x, y, z, yaw, joints)"),
+                                  (scenario.disturbance, 6 + n, "disturbance (x, y, z, roll, pitch, yaw, joints)")):  # fmt: skip
+        count = jnp.shape(part.offset)[-1]
+        if count != channels:
+            raise ValueError(
+                f"scenario {names.split(' ')[0]} has {count} channels, but this {n}-joint arm needs {channels} "
+                f"{names}; build it for the model, e.g. paper_scenario(2, model.n_joints)"
+            )
 
 
 def _tool_points(model, true_params, nominal_params, q, com_d, q_f_desired):

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 from cli_helpers import run_cli
 
+import rise_jax
+
 from rise_jax.cli.main import main
 from rise_jax.dynamics import mass_matrix
 from rise_jax.gains import GAIN_SPECS, INPUT_LEVEL_GAINS, GainsError, default_gains, load_gains
@@ -94,3 +96,16 @@ def test_gains_command_refuses_to_overwrite(tmp_path, capsys):
     assert run_cli(main, ["gains", "--out", str(target), "--force"], capsys)[0] == 0
     assert json.loads(target.read_text())["K_fp"] == [float(v) for v in default_gains("rise")["K_fp"]]
     jax.clear_caches()
+
+
+def test_rollout_checks_gains_and_scenario_against_the_model(tmp_path):
+    """Shipped 2-joint gains or a 2-joint scenario on a 3-joint arm: one clear line before
+    any arithmetic (not a bare shape error from inside jit)."""
+    path = tmp_path / "arm3.toml"
+    path.write_text(arm_toml(3))
+    model, nominal = load_model(path)
+    run = jax.jit(rise_jax.make_rollout(model, "rise", rise_jax.SimSettings(duration=0.01)))
+    with pytest.raises(ValueError, match=r"gain K_fp has shape \(6,\), but this 3-joint arm needs \(7,\)"):
+        run(nominal, nominal, default_gains("rise"), rise_jax.paper_scenario(2, 3))
+    with pytest.raises(ValueError, match="scenario reference has 6 channels, but this 3-joint arm needs 7"):
+        run(nominal, nominal, default_gains("rise", model, nominal), rise_jax.paper_scenario(2))

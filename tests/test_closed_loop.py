@@ -1,4 +1,4 @@
-"""Closed loop (issue #3): tracking, robustness runs, failure reporting, gradients."""
+"""Closed loop: tracking, robustness runs, failure reporting, gradients."""
 
 import dataclasses
 from importlib import resources

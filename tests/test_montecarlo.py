@@ -1,4 +1,4 @@
-"""Monte Carlo batches (issue #4): vmap == loop, chunking, divergent draws, sharding.
+"""Monte Carlo batches: vmap == loop, chunking, divergent draws, sharding.
 
 Short horizons (0.3 s) and tiny batches; the compiled batch rollout is shared by the
 module (compile is the expensive part). float64 throughout.

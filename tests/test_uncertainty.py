@@ -1,4 +1,4 @@
-"""Uncertainty sampler (issue #4): reproducible per-index draws, physical inertias, distributions."""
+"""Uncertainty sampler: reproducible per-index draws, physical inertias, distributions."""
 
 import jax
 import jax.numpy as jnp

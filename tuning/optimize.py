@@ -69,7 +69,7 @@ def _duration(seconds: float | None) -> str:
 class _Run:
     """What every iteration of either loop does around its step: held-out evaluation and
     best gains, history, checkpoint, progress line. Times the run (earlier sessions
-    included) and takes the ETA from this session's iterations, leaving out those that
+    included) and takes the ETA from this run's iterations (this process), leaving out those that
     compiled something."""
 
     def __init__(self, tuner: Tuner, files: RunFiles, fingerprint: dict, log, previous_s: float):

@@ -68,9 +68,9 @@ def _duration(seconds: float | None) -> str:
 
 class _Run:
     """What every iteration of either loop does around its step: held-out evaluation and
-    best gains, history, checkpoint, progress line. Times the run (earlier sessions
-    included) and takes the ETA from this run's iterations (this process), leaving out those that
-    compiled something."""
+    best gains, history, checkpoint, progress line. Times the run (including the time
+    before a --resume) and takes the ETA from this process's iterations, leaving out those
+    that compiled something."""
 
     def __init__(self, tuner: Tuner, files: RunFiles, fingerprint: dict, log, previous_s: float):
         self.tuner, self.files, self.fingerprint, self.log = tuner, files, fingerprint, log

@@ -257,6 +257,13 @@ def mass_matrix(model, params, q):
     return dynamics_terms(model, params, q, jnp.zeros_like(q)).mass_matrix
 
 
+@partial(jax.jit, static_argnums=0)
+def zero_pose_mass_diagonal(model, params):
+    """diag M(q = 0), (6 + n,): one compiled program per model, shared by the model file's
+    joint-inertia check and the gains rule (``rise_jax.gains.channel_inertia``)."""
+    return jnp.diag(mass_matrix(model, params, jnp.zeros(model.n_dof, jnp.asarray(params.base_mass).dtype)))
+
+
 def gravity_vector(model, params, q):
     """G(q) = dV/dq with V = g sum_i m_i z_ci, (6 + n,)."""
     return dynamics_terms(model, params, q, jnp.zeros_like(q)).gravity

@@ -15,11 +15,10 @@ import warnings
 from importlib import resources
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.dynamics import mass_matrix
+from rise_jax.dynamics import zero_pose_mass_diagonal
 from rise_jax.model import paper_model
 from rise_jax.output_files import write_text
 
@@ -44,7 +43,6 @@ GAIN_SPECS: dict[str, dict[str, str]] = {
 CONTROLLERS = tuple(GAIN_SPECS)
 DEFAULT_FILES = {"rise": "rise_table1.json", "dob": "dob.json", "asmc": "asmc.json"}
 PAPER_JOINTS = 2  # the shipped files are written for the paper's 2-joint arm
-_mass_matrix = jax.jit(mass_matrix, static_argnums=0)
 
 
 class GainsError(ValueError):
@@ -205,7 +203,7 @@ def channel_inertia(model, params) -> dict[str, np.ndarray]:
     u channels (x, y) and z: the total mass; roll, pitch, yaw and the joints: their
     diagonal entries of M(q = 0) (the arm at its zero pose).
     """
-    diag = np.diag(np.asarray(_mass_matrix(model, params, jnp.zeros(model.n_dof)), np.float64))
+    diag = np.asarray(zero_pose_mass_diagonal(model, params), np.float64)
     return {"u": diag[0:2], "f": np.concatenate([diag[2:6], diag[6:]])}
 
 

@@ -17,11 +17,10 @@ from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.dynamics import mass_matrix
+from rise_jax.dynamics import zero_pose_mass_diagonal
 from rise_jax.inertia import check_inertia
 from rise_jax.textfiles import finite_number as _number
 from rise_jax.textfiles import read_toml
@@ -188,14 +187,10 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
     return model, params
 
 
-# One compiled program (cached on disk by the CLI) instead of hundreds of eager operations.
-_mass_matrix = jax.jit(mass_matrix, static_argnums=0)
-
-
 def _check_joint_inertia(model, params, fail):
     """Every joint must move some inertia (else M is singular: a massless tip link, or a
     point mass on its own joint axis). Checked on M's diagonal at q = 0."""
-    diag = np.diag(np.asarray(_mass_matrix(model, params, jnp.zeros(model.n_dof))))
+    diag = np.asarray(zero_pose_mass_diagonal(model, params))
     scale = max(float(np.max(np.abs(diag))), 1e-300)
     for j in range(model.n_joints):
         if not diag[6 + j] > 1e-9 * scale:

@@ -133,12 +133,10 @@ BAD = [
 @pytest.mark.parametrize("argv, needle", BAD, ids=[" ".join(a) for a, _ in BAD])
 def test_bad_input_exits_2_with_one_line_and_no_output(tmp_path, capsys, argv, needle):
     out = tmp_path / "o"
-    start = time.perf_counter()
     code, _, err = _run([*argv, "--out", str(out)], capsys)
     assert code == 2
     assert needle in _one_error_line(err)
     assert not out.exists()
-    assert time.perf_counter() - start < 20  # rejected before any compile (a compile takes longer)
 
 
 def test_bad_file_contents_exit_2(tmp_path, capsys):

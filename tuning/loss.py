@@ -10,6 +10,7 @@ failure-aware terms
 
     + w_s sum_i int v_i^2 dt        (safety margins, every draw)
     + failure_cost (1 - f)          (f: fraction of the horizon simulated before a failure)
+    + w_r sum_j relu(c_j - c_max)^2 (control rate: c_j = h x velocity gain / inertia, at t = 0)
 
 where v = the rollout's normalised excursions past its safety margins (thrust below
 ``SimSettings.thrust_margin`` x hover, |roll|, |pitch| above ``tilt_margin``; 0 inside,
@@ -23,6 +24,14 @@ gains (it only ranks the draws). Per-draw gradients come from ``vmap(value_and_g
 a draw whose cost or gradient is not finite costs ``failure_cost`` and its gradient is
 dropped, so one divergent draw cannot poison the batch with NaNs. The batch loss is the
 mean over draws, or CVaR_alpha (mean of the worst alpha fraction).
+
+The control-rate term (rise_jax.control_rate) keeps the sampled loop out of the regime
+where one control period overshoots a velocity error (c > 1) on the draw's true plant:
+beyond c = 2 a rollout chatters at the control rate, bounded by the actuator limits, and
+its gradient grows like e^(lambda t) with lambda ~ 40-70 /s (1e74 at 2 s on scenario 2
+with a light last link), so the tracking terms carry no usable gradient there. The
+optimiser also restores it directly (:func:`make_batch_rate`), since inside that regime
+the tracking gradient swamps the penalty's.
 """
 
 from __future__ import annotations
@@ -35,6 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rise_jax.control_rate import CONTROL_RATE_LIMIT, make_rate_factors, rate_excess
 from rise_jax.references import Scenario
 from rise_jax.rollout import OK, make_rollout
 
@@ -58,6 +68,8 @@ class LossConfig:
     # "true" -- the true CoM, which adds an offset p_c - p_hat_c set by the draw that no
     # gain removes (rise_jax.metrics).
     position_error: str = "estimate"
+    rate_weight: float = 1.0  # w_r per unit squared excess of the control-rate factor (0: off)
+    rate_limit: float = CONTROL_RATE_LIMIT  # c_max: largest h x velocity gain / inertia allowed
 
     def __post_init__(self):
         if self.position_error not in ("estimate", "true"):
@@ -70,19 +82,22 @@ class LossConfig:
         object.__setattr__(self, "position_weight", position)
         named = [(f"position_weight[{i}]", w) for i, w in enumerate(position)] + [
             (name, getattr(self, name))
-            for name in ("attitude_weight", "joint_weight", "effort_weight", "margin_weight", "failure_cost")
+            for name in ("attitude_weight", "joint_weight", "effort_weight", "margin_weight", "failure_cost",
+                         "rate_weight")
         ]
         for name, value in named:
             if not _is_number(value) or not 0.0 <= value < math.inf:
                 raise ValueError(f"loss weights must be finite and >= 0: {name} is {value!r}")
+        if not _is_number(self.rate_limit) or not 0.0 < self.rate_limit <= 2.0:
+            raise ValueError(f"rate_limit must be in (0, 2] (2: the sampled loop's stability edge), got {self.rate_limit!r}")
 
 
 def _is_number(value) -> bool:
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
 
-def draw_cost(metrics, config: LossConfig, n_joints: int):
-    """Weighted cost of one rollout from its Metrics (see module docstring)."""
+def draw_cost(metrics, config: LossConfig, n_joints: int, rate_factors=None):
+    """Weighted cost of one rollout from its Metrics and control-rate factors (see module docstring)."""
     sq = metrics.integrated_squared_error  # CoM (3), base (3), attitude (3), joints (n)
     position = metrics.integrated_squared_com_estimate_error if config.position_error == "estimate" else sq[:3]
     weights = jnp.concatenate(
@@ -97,12 +112,13 @@ def draw_cost(metrics, config: LossConfig, n_joints: int):
         + config.effort_weight * jnp.sum(metrics.integrated_squared_effort)
     )
     margin = config.margin_weight * jnp.sum(metrics.safety_violation)
-    return tracking + margin + config.failure_cost * (1.0 - metrics.completed_fraction)
+    rate = 0.0 if rate_factors is None else config.rate_weight * rate_excess(rate_factors, config.rate_limit)
+    return tracking + margin + rate + config.failure_cost * (1.0 - metrics.completed_fraction)
 
 
-def _guarded_cost(metrics, config: LossConfig, n_joints: int):
+def _guarded_cost(metrics, config: LossConfig, n_joints: int, rate_factors=None):
     """(cost, finite): a non-finite cost becomes ``failure_cost`` (its gradient is dropped)."""
-    cost = draw_cost(metrics, config, n_joints)
+    cost = draw_cost(metrics, config, n_joints, rate_factors)
     finite = jnp.isfinite(cost)
     return jnp.where(finite, cost, config.failure_cost), finite
 
@@ -139,11 +155,13 @@ def make_batch_loss(model, controller: str, param, settings, config: LossConfig,
     always passes it). Returns ``(loss, grad_z, BatchInfo)``.
     """
     rollout = make_rollout(model, controller, settings)
+    rate = make_rate_factors(model, controller, settings)
     n = model.n_joints
 
     def one(z, nominal, params, scenario, key, eps):
-        metrics = rollout(params, nominal, param.to_gains(z), scenario, key, sign_eps=eps).metrics
-        cost, finite = _guarded_cost(metrics, config, n)
+        gains = param.to_gains(z)
+        metrics = rollout(params, nominal, gains, scenario, key, sign_eps=eps).metrics
+        cost, finite = _guarded_cost(metrics, config, n, rate(params, nominal, gains, scenario, eps))
         return cost, (metrics, finite)
 
     per_draw = jax.vmap(jax.value_and_grad(one, has_aux=True), in_axes=_axes(per_draw_reference) + (None,))
@@ -167,11 +185,12 @@ def make_batch_evaluation(model, controller: str, settings, config: LossConfig, 
     """Jitted ``evaluate(gains, nominal, draw_params, scenario, disturbances, keys) -> (costs, metrics)``
     (``per_draw_reference``: as :func:`make_batch_loss`)."""
     rollout = make_rollout(model, controller, settings)
+    rate = make_rate_factors(model, controller, settings)
     n = model.n_joints
 
     def one(gains, nominal, params, scenario, key):
         metrics = rollout(params, nominal, gains, scenario, key).metrics
-        return _guarded_cost(metrics, config, n)[0], metrics
+        return _guarded_cost(metrics, config, n, rate(params, nominal, gains, scenario))[0], metrics
 
     batched = jax.vmap(one, in_axes=_axes(per_draw_reference))
 
@@ -179,3 +198,21 @@ def make_batch_evaluation(model, controller: str, settings, config: LossConfig, 
         return batched(gains, nominal, draw_params, _batched_scenario(scenario, disturbances), keys)
 
     return jax.jit(evaluate)
+
+
+def make_batch_rate(model, controller: str, param, settings, per_draw_reference: bool = False):
+    """Jitted ``rate(z, nominal, draw_params, scenario, eps=None) -> (factors, jacobian)``.
+
+    The control-rate factors c_j of every draw (B, 6 + n) and their Jacobian in z
+    (B, 6 + n, P), without a rollout (milliseconds): what the optimiser's restoration
+    step solves with.
+    """
+    rate = make_rate_factors(model, controller, settings)
+
+    def one(z, nominal, params, scenario, eps):
+        return rate(params, nominal, param.to_gains(z), scenario, eps)
+
+    def value_and_jacobian(z, nominal, params, scenario, eps):
+        return one(z, nominal, params, scenario, eps), jax.jacfwd(one)(z, nominal, params, scenario, eps)
+
+    return jax.jit(jax.vmap(value_and_jacobian, in_axes=_axes(per_draw_reference)[:4] + (None,)))

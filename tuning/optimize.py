@@ -38,6 +38,54 @@ def _optimizer(config: TuneConfig):
     return optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(lr))
 
 
+RESTORE_STEPS = 20  # Gauss-Newton steps of the control-rate restoration (each a few ms: no rollout)
+RESTORE_TARGET = 0.98  # restore every factor to this fraction of the limit (a little inside it)
+RESTORE_MAX_STEP = 1.0  # largest change of one z entry per step (log-gain units: a factor e)
+
+
+def restore_control_rate(tuner: Tuner, z, iteration: int):
+    """(z, steps): z moved until every training draw of ``iteration`` meets the control-rate
+    limit (``LossConfig.rate_limit``; rise_jax.control_rate), unchanged if it already does.
+
+    The optimiser's projection onto the feasible side: outside it the rollout gradient
+    grows like e^(lambda t) and swamps the rate penalty's own gradient in the batch loss.
+    Each step is the smallest change of z (least-norm, log-gain units) that brings every
+    violated coordinate's worst draw to RESTORE_TARGET x the limit to first order, so
+    gains that do not act on a violated factor do not move. A limit it cannot reach in RESTORE_STEPS (frozen
+    or bounded gains) leaves the penalty in the loss to do the rest.
+    """
+    limit = tuner.problem.loss.rate_limit
+    if tuner.problem.loss.rate_weight == 0:
+        return z, 0
+    for step in range(RESTORE_STEPS + 1):
+        factors, jacobian = (np.asarray(x, dtype=np.float64) for x in tuner.control_rate(z, iteration))
+        worst = np.argmax(factors, axis=0)  # per coordinate, the draw with the largest factor
+        columns = np.arange(factors.shape[1])
+        worst_factor, worst_row = factors[worst, columns], jacobian[worst, columns]
+        active = worst_factor > limit
+        if not active.any():
+            return z, step
+        # One equation per violated coordinate (its worst draw; the other draws' rows are
+        # nearly parallel to it, and asking all of them to land on the target exactly
+        # would take huge steps), least-norm, the step capped at a factor e per gain.
+        residual = worst_factor[active] - RESTORE_TARGET * limit
+        dz = np.linalg.lstsq(worst_row[active], -residual, rcond=None)[0]
+        dz *= min(1.0, RESTORE_MAX_STEP / max(np.max(np.abs(dz)), 1e-300))
+        z = tuner.place(jnp.asarray(np.asarray(z, dtype=np.float64) + dz, dtype=jnp.asarray(z).dtype))
+    return z, RESTORE_STEPS
+
+
+def moved_gains(param, before, after, rtol: float = 0.01) -> list[str]:
+    """'NAME[i] old -> new' for every gain entry that differs by more than ``rtol``."""
+    a, b = param.to_gains(jnp.asarray(before)), param.to_gains(jnp.asarray(after))
+    lines = []
+    for name in param.names:
+        old, new = np.atleast_1d(np.asarray(a[name])), np.atleast_1d(np.asarray(b[name]))
+        for i in np.flatnonzero(np.abs(new - old) > rtol * np.abs(old)):
+            lines.append(f"{name}[{i}] {old[i]:.4g} -> {new[i]:.4g}")
+    return lines
+
+
 def run_tuning(tuner: Tuner, files: RunFiles, resume: bool = False, log=print) -> dict:
     """Run the configured method; returns {'best_gains', 'best', 'history', 'rollouts', 'z'}.
 
@@ -136,6 +184,18 @@ class _Run:
             f"best {best['cost']:.4g}  elapsed {_duration(self.elapsed())}  eta {_duration(eta)}"
         )
 
+    def restore_rate(self, z, iteration: int):
+        """The starting point moved onto the control-rate limit (:func:`restore_control_rate`), reported."""
+        if self.tuner.problem.loss.rate_weight == 0:
+            return z
+        self._announce("control-rate check", self.tuner.config.draws)
+        restored, steps = restore_control_rate(self.tuner, z, iteration)
+        if steps:
+            moved = moved_gains(self.tuner.param, z, restored)
+            self.log(f"control-rate limit {self.tuner.problem.loss.rate_limit:g} restored in {steps} steps: "
+                     + (", ".join(moved) if moved else "no entry moved by more than 1 %"))  # fmt: skip
+        return restored
+
     def restore(self, state) -> tuple[int, list, dict]:
         """(first iteration, history, best) of a loaded checkpoint; sets the rollout counter."""
         doc, arrays = state
@@ -165,6 +225,8 @@ def _run_adam(run: _Run, state):
     if state is None:
         first, history = 0, []
         best = run.initial_best(z)
+        z = run.restore_rate(z, 0)
+        opt_state = opt.init(z)
     else:
         first, history, best = run.restore(state)
         z = tuner.place(jnp.asarray(run.array(state[1], "z", (param.size,))))
@@ -175,7 +237,7 @@ def _run_adam(run: _Run, state):
         run.begin("training loss")
         loss, grad, _ = tuner.loss_and_grad(z, it)
         updates, opt_state = opt.update(grad, opt_state, z)
-        z = optax.apply_updates(z, updates)
+        z, _ = restore_control_rate(tuner, tuner.place(optax.apply_updates(z, updates)), it + 1)
         held = math.nan
         if (it + 1) % config.eval_every == 0 or it == config.iterations - 1:
             held, best = run.improve(best, z, it)
@@ -210,13 +272,15 @@ def _run_derivative_free(run: _Run, state):
     config, param = tuner.config, tuner.param
     generations = (config.iterations * config.draws) // (config.draws * config.popsize)
     z0 = np.asarray(param.initial_z, dtype=np.float64)
+    if state is None:
+        best = run.initial_best(z0)
+    z0 = np.asarray(run.restore_rate(tuner.place(jnp.asarray(param.initial_z)), 0), dtype=np.float64)
     rng = np.random.default_rng(config.seed)
     cmaes = config.method == "cmaes"
     mean, sigma, covariance = z0, config.sigma0, None
     incumbent = {"cost": math.inf, "z": z0}
     if state is None:
         generation, history = 0, []
-        best = run.initial_best(z0)
     else:
         generation, history, best = run.restore(state)
         doc, arrays = state

@@ -23,7 +23,7 @@ from rise_jax.rollout import OK, STATUS_NAMES, SimSettings
 from rise_jax.scenario_family import ScenarioFamily, sample_scenarios
 from rise_jax.statistics import clopper_pearson
 from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
-from tuning.loss import LossConfig, aggregate, make_batch_evaluation, make_batch_loss
+from tuning.loss import LossConfig, aggregate, make_batch_evaluation, make_batch_loss, make_batch_rate
 from tuning.parametrize import GainParametrization
 
 HELD_OUT_STREAM = 1_000_003  # fold_in offset: held-out draws never overlap training draws
@@ -135,6 +135,7 @@ class Tuner:
         self.sampler = make_batch_sampler(p.nominal, p.scenario.disturbance, p.uncertainty)
         family = p.family is not None
         self.loss_fn = make_batch_loss(p.model, p.controller, param, self.train_settings(), p.loss, family)
+        self.rate_fn = make_batch_rate(p.model, p.controller, param, self.train_settings(), family)
         eval_settings = replace(p.settings, record=False, control=replace(p.settings.control, sign="exact"))
         self.evaluate_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss, family)
         self.scenario_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss) if family else None
@@ -208,6 +209,13 @@ class Tuner:
         p = self.problem
         scenario = p.scenario if scenario is None else scenario
         return self.loss_fn(self.place(z), p.nominal, draw_params, scenario, disturbances, keys, self.eps_value(iteration))
+
+    def control_rate(self, z, iteration: int):
+        """(factors (B, 6 + n), d factors / dz (B, 6 + n, P)): the control-rate factors of
+        iteration's training draws at iteration's width (no rollout, not counted in the budget)."""
+        draws, _, scenario = self.training_draws(iteration)
+        scenario = scenario._replace(disturbance=draws.disturbance)
+        return self.rate_fn(self.place(z), self.problem.nominal, draws.params, scenario, self.eps_value(iteration))
 
     def train_cost(self, gains, iteration: int) -> float:
         """Mean training cost (exact sign) of gains on iteration's draws (derivative-free methods)."""

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from rise_jax import metrics as schema
 from rise_jax.cli import common
+from rise_jax.control_rate import CONTROL_RATE_LIMIT
 from rise_jax.gains import save_gains, theorem2_violations
 from rise_jax.output_files import write_figure, write_json
 from rise_jax.scenario_family import default_family, load_family
@@ -74,6 +75,11 @@ def add_arguments(p) -> None:
                    help="safety margin: |roll|, |pitch| above this (rad, < pi/2)")  # fmt: skip
     p.add_argument("--failure-cost", type=common.nonnegative_float, default=1.0,
                    help="cost of losing the whole horizon to a failure")  # fmt: skip
+    p.add_argument("--rate-limit", type=common.positive_float, default=CONTROL_RATE_LIMIT,
+                   help="control-rate limit: largest period x velocity gain / inertia allowed on any coordinate "
+                   "(rise_jax.control_rate; 2 is the sampled loop's stability edge)")  # fmt: skip
+    p.add_argument("--rate-weight", type=common.nonnegative_float, default=1.0,
+                   help="weight of the control-rate penalty (0: off, and no restoration)")  # fmt: skip
     p.add_argument("--freeze", default="", help="comma-separated gain names kept fixed")
     p.add_argument("--bound", action="append", default=[], help="NAME=LOWER:UPPER (repeatable)")
     p.add_argument("--enforce-theorem2", action="store_true", help="keep 2*Lambda_2 > 1 (RISE)")
@@ -113,6 +119,7 @@ def prepare(args):
         LossConfig, attitude_weight=args.attitude_weight, joint_weight=args.joint_weight,
         effort_weight=args.effort_weight, cvar_alpha=args.cvar,
         margin_weight=args.margin_weight, failure_cost=args.failure_cost, position_error=args.position_error,
+        rate_weight=args.rate_weight, rate_limit=args.rate_limit,
     )  # fmt: skip
     config = common.usage(
         TuneConfig, method=args.method, iterations=args.iterations, draws=args.draws,

@@ -238,7 +238,24 @@ def test_cmaes_resume_rebuilds_the_stored_distribution(tmp_path, small):
     assert [r["iteration"] for r in resumed["history"]] == [0, 1, 2, 3] and resumed["rollouts"] == 8 * 2
 
 
-@pytest.mark.parametrize("method", ["cmaes", "random"])
+def test_tpe_resume_re_adds_the_told_trials(tmp_path, small):
+    """optuna's TPE: every candidate is told (the checkpoint keeps them all), and a resumed
+    run's study holds the stored trials before it asks for more."""
+    from tuning.optimize import _tpe_study
+
+    config = dict(method="tpe", popsize=2)
+    files = RunFiles(tmp_path / "run", "rise")
+    first = run_tuning(small.with_config(iterations=4, **config), files, log=quiet)
+    doc, arrays = files.load_checkpoint(run_fingerprint(small.problem, small.with_config(**config).config, small.param))
+    assert doc["tpe_trials"] == 4 and arrays["tpe_z"].shape == (4, small.param.size)
+    assert float(np.min(arrays["tpe_cost"])) == pytest.approx(min(r["train_loss"] for r in first["history"]))
+    study, _ = _tpe_study(np.asarray(small.param.initial_z), small.config, arrays["tpe_z"], arrays["tpe_cost"])
+    assert len(study.trials) == 4 and study.best_value == pytest.approx(float(np.min(arrays["tpe_cost"])))
+    resumed = run_tuning(small.with_config(iterations=8, **config), files, resume=True, log=quiet)
+    assert [r["iteration"] for r in resumed["history"]] == [0, 1, 2, 3] and resumed["rollouts"] == 8 * 2
+
+
+@pytest.mark.parametrize("method", ["cmaes", "tpe", "random"])
 def test_derivative_free_baselines_beat_a_detuned_start_within_the_budget(tmp_path, method):
     """PD gains at a tenth of the shipped ones: within 12 x 2 rollouts (3 generations of 4)
     both baselines find gains at least 10 % better on the held-out draws."""

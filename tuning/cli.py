@@ -49,7 +49,9 @@ def add_arguments(p) -> None:
     )  # fmt: skip
     p.add_argument("--gains", default=None, help="initial gains JSON (default: the controller's shipped gains)")
     p.add_argument("--init-gains", dest="gains", action=_DeprecatedAlias, help=argparse.SUPPRESS)
-    p.add_argument("--method", choices=("adam", "cmaes", "random"), default="adam", help="optimiser")
+    p.add_argument("--method", choices=("adam", "cmaes", "tpe", "random"), default="adam",
+                   help="optimiser: Adam on the gradient, or a derivative-free baseline at the same rollout budget "
+                   "(CMA-ES; optuna's TPE, pip install optuna; random search)")  # fmt: skip
     p.add_argument("--heldout-draws", type=common.positive_int, default=64, help="held-out draws (exact sign)")
     p.add_argument("--iterations", type=common.positive_int, default=200,
                    help="Adam steps (budget = iterations x draws rollouts)")  # fmt: skip
@@ -88,7 +90,7 @@ def add_arguments(p) -> None:
     p.add_argument("--no-saturation", action="store_true", help="do not clip inputs to the model's [limits]")
     p.add_argument("--noise-q", type=common.nonnegative_float, default=0.0, help="measurement noise std on q")
     p.add_argument("--noise-qd", type=common.nonnegative_float, default=0.0, help="measurement noise std on qd")
-    p.add_argument("--popsize", type=common.positive_int, default=8, help="CMA-ES / random-search population")
+    p.add_argument("--popsize", type=common.positive_int, default=8, help="CMA-ES / TPE / random-search population")
     p.add_argument("--checkpoint-every", type=common.nonnegative_int, default=500,
                    help="control steps per jax.checkpoint chunk of the backward pass (0: none)")  # fmt: skip
     p.add_argument("--remat-step", action="store_true",

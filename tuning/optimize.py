@@ -265,9 +265,34 @@ def _cma_strategy(mean, sigma: float, covariance, config: TuneConfig, rng: np.ra
     return es
 
 
+TPE_RANGE = 3.0  # TPE's search box: z0 +- 3 per entry (each gain within a factor e^3 ~ 20 of its start)
+
+
+def _tpe_study(z0: np.ndarray, config: TuneConfig, previous_z=(), previous_costs=()):
+    """An optuna TPE study over the box z0 +- TPE_RANGE, holding the trials told so far.
+
+    optuna is an optional dependency (``pip install 'rise_jax[baselines]'``), imported
+    only when this baseline runs. A resumed run re-adds the stored trials; the sampler's
+    own random state starts again from the seed, so (like CMA-ES) it continues the same
+    search but is not bit-identical to an uninterrupted run.
+    """
+    try:
+        import optuna
+    except ImportError:
+        raise ValueError("--method tpe needs optuna: pip install 'rise_jax[baselines]' (or pip install optuna)") from None
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    space = {f"z{i}": optuna.distributions.FloatDistribution(c - TPE_RANGE, c + TPE_RANGE) for i, c in enumerate(z0)}
+    study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=config.seed, multivariate=True))
+    for z, cost in zip(previous_z, previous_costs):
+        params = {f"z{i}": float(np.clip(v, c - TPE_RANGE, c + TPE_RANGE)) for i, (v, c) in enumerate(zip(z, z0))}
+        study.add_trial(optuna.trial.create_trial(params=params, distributions=space, value=float(cost)))
+    return study, space
+
+
 def _run_derivative_free(run: _Run, state):
-    """CMA-ES or random search at the same rollout budget as Adam, on the training cost
-    with the exact sign (the smooth sign's width plays no part: history's eps is NaN)."""
+    """CMA-ES, optuna's TPE or random search at the same rollout budget as Adam, on the
+    training cost with the exact sign (the smooth sign's width plays no part: history's
+    eps is NaN). Each generation's candidates are scored on the same training draws."""
     tuner = run.tuner
     config, param = tuner.config, tuner.param
     generations = (config.iterations * config.draws) // (config.draws * config.popsize)
@@ -276,9 +301,10 @@ def _run_derivative_free(run: _Run, state):
         best = run.initial_best(z0)
     z0 = np.asarray(run.restore_rate(tuner.place(jnp.asarray(param.initial_z)), 0), dtype=np.float64)
     rng = np.random.default_rng(config.seed)
-    cmaes = config.method == "cmaes"
+    cmaes, tpe = config.method == "cmaes", config.method == "tpe"
     mean, sigma, covariance = z0, config.sigma0, None
     incumbent = {"cost": math.inf, "z": z0}
+    told_z, told_cost = np.zeros((0, param.size)), np.zeros(0)
     if state is None:
         generation, history = 0, []
     else:
@@ -291,15 +317,22 @@ def _run_derivative_free(run: _Run, state):
                 covariance = run.array(arrays, "cma_C", (param.size, param.size))
             else:
                 incumbent = {"cost": float(doc["incumbent_cost"]), "z": run.array(arrays, "incumbent_z", (param.size,))}
+            if tpe:
+                told_z = run.array(arrays, "tpe_z", (int(doc["tpe_trials"]), param.size))
+                told_cost = run.array(arrays, "tpe_cost", (int(doc["tpe_trials"]),))
         except CheckpointError:
             raise
         except (KeyError, TypeError, ValueError) as exc:
             raise run.files.unreadable(f"bad entry: {exc}") from None
     es = _cma_strategy(mean, sigma, covariance, config, rng) if cmaes else None
+    study, space = _tpe_study(z0, config, told_z, told_cost) if tpe else (None, None)
     while generation < generations:
         run.begin("training cost")
         if cmaes:
             candidates = es.ask()
+        elif tpe:
+            trials = [study.ask(space) for _ in range(config.popsize)]
+            candidates = [np.array([t.params[f"z{i}"] for i in range(param.size)]) for t in trials]
         else:
             candidates = [z0 + config.random_scale * rng.standard_normal(z0.shape) for _ in range(config.popsize)]
         costs = [tuner.train_cost(param.to_gains(jnp.asarray(c)), generation) for c in candidates]
@@ -307,6 +340,10 @@ def _run_derivative_free(run: _Run, state):
             es.tell(candidates, costs)
             centre = np.asarray(es.result.xfavorite)
         else:
+            if tpe:
+                for trial, cost in zip(trials, costs):
+                    study.tell(trial, cost)
+                told_z, told_cost = np.vstack([told_z, candidates]), np.concatenate([told_cost, costs])
             i = int(np.argmin(costs))
             if costs[i] < incumbent["cost"]:
                 incumbent = {"cost": costs[i], "z": np.asarray(candidates[i])}
@@ -318,6 +355,9 @@ def _run_derivative_free(run: _Run, state):
             doc, arrays = {"cma_sigma": float(es.sigma)}, {"cma_mean": es.mean, "cma_C": es.sm.C}
         else:
             doc, arrays = {"incumbent_cost": incumbent["cost"]}, {"incumbent_z": incumbent["z"]}
+            if tpe:
+                doc["tpe_trials"] = len(told_cost)
+                arrays.update(tpe_z=told_z, tpe_cost=told_cost)
         doc["rng"] = rng.bit_generator.state
         run.end(generation, generations, history, float(np.min(costs)), held, best, math.nan, doc, arrays)
         generation += 1

@@ -27,13 +27,13 @@ from tuning.loss import LossConfig, aggregate, make_batch_evaluation, make_batch
 from tuning.parametrize import GainParametrization
 
 HELD_OUT_STREAM = 1_000_003  # fold_in offset: held-out draws never overlap training draws
-METHODS = ("adam", "cmaes", "random")
+METHODS = ("adam", "cmaes", "tpe", "random")
 LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass(frozen=True)
 class TuneConfig:
-    method: str = "adam"  # adam | cmaes | random
+    method: str = "adam"  # adam | cmaes | tpe (optuna) | random
     iterations: int = 200  # Adam steps; for cmaes/random the budget is iterations * draws rollouts
     draws: int = 64  # training draws per loss evaluation
     heldout_draws: int = 64
@@ -51,7 +51,7 @@ class TuneConfig:
 
     def __post_init__(self):
         if self.method not in METHODS:
-            raise ValueError(f"unknown method {self.method!r}; choose adam, cmaes or random")
+            raise ValueError(f"unknown method {self.method!r}; choose adam, cmaes, tpe or random")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; choose constant or cosine")
         for name in ("iterations", "draws", "heldout_draws", "eval_every", "popsize"):

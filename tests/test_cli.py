@@ -120,6 +120,7 @@ BAD = [
     (["tune", "--rate-limit", "3"], "rate_limit"),
     (["tune", "--rate-limit", "0"], "--rate-limit"),
     (["tune", "--rate-weight", "-1"], "--rate-weight"),
+    (["tune", "--revert-factor", "0.5"], "revert_factor"),
     (["tune", "--resume"], "no checkpoint"),
     (["tune", "--resume", "--force"], "contradict"),
     (["tune", "--sign", "smooth"], "unrecognized arguments"),
@@ -128,7 +129,7 @@ BAD = [
     (["check-gains", "--draws", "0"], "--draws"),
     (["check-gains", "--time-step", "20"], "--time-step"),
     (["check-gains", "--uncertainty", "1.5"], "--uncertainty"),
-    (["check-gains", "--dt", "0.01"], "unrecognized arguments"),
+    (["check-gains", "--dt", "nan"], "--dt"),
     (["check-gains", "--gains", "/nonexistent/g.json"], "no such gains file"),
 ]
 

@@ -6,6 +6,7 @@ nested-jvp evaluator once (and the persistent cache keeps it across runs).
 
 import json
 import math
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -135,7 +136,23 @@ def test_cli_writes_check_json_and_plot(tmp_path, capsys):
     assert x["lambda3"] == 0.1 and x["required_lambda3"] > x["lambda3"] and not x["lemma2"]
     assert math.isclose(x["margin"], x["lambda3"] - x["required_lambda3"])
     assert "u:x" in doc["failed"] and (out / "nd.png").stat().st_size > 0
-    assert "required" in capsys.readouterr().out
+    # Table I keeps every coordinate's control-rate factor inside the limit on the paper arm.
+    rate = doc["control_rate"]
+    assert list(rate["max_factor_over_draws"]) == ["x", "y", "z", "roll", "pitch", "yaw", "joint1", "joint2"]
+    assert rate["above_limit"] == [] and 0 < rate["max_factor_over_draws"]["joint2"] < 1
+    printed = capsys.readouterr().out
+    assert "required" in printed and "control rate (period 0.001 s)" in printed
+
+
+def test_cli_flags_gains_that_chatter_at_the_control_rate(tmp_path, capsys):
+    """The hand-tuned file's last-joint K_f gives c > 2 on the nominal plant's light draws."""
+    out = tmp_path / "check"
+    hand = Path(__file__).resolve().parents[1] / "rise_jax" / "data" / "gains" / "rise_hand_tuned.json"
+    argv = ["--gains", str(hand), "--duration", "0.02", "--draws", "8", "--out", str(out)]
+    assert _cli(argv) == 0
+    rate = json.loads((out / "check.json").read_text())["control_rate"]
+    assert rate["above_limit"] == ["joint2"] and rate["max_factor_over_draws"]["joint2"] > 2
+    assert "joint2      " in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(
@@ -147,6 +164,7 @@ def test_cli_writes_check_json_and_plot(tmp_path, capsys):
         ["--distribution", "normal", "--uncertainty", "-0.2"],
         ["--scenario", "no/such/scenario.toml"],
         ["--time-step", "20"],
+        ["--dt", "0.05", "--control-every", "3"],
     ],
 )
 def test_cli_bad_input_exits_2(tmp_path, capsys, argv):

@@ -596,3 +596,18 @@ def test_memory_fit_labels_extrapolation():
     assert out["run_peak_mb"]["at_64_draws_mb"] == pytest.approx(900.0 + 12.0 * 64)
     assert fit(records + [{"draws": 64, "hwm_mb": 1640.0, "run_peak_mb": 1668.0}], 64)["kind"] == "measured point in the fit"
     assert fit(records[:1], 64) is None
+
+
+def test_adam_returns_to_the_best_gains_when_the_held_out_cost_worsens(tmp_path, small):
+    """With huge steps the iterate walks off; at the next evaluation Adam continues from the
+    best gains with half the step, and the checkpoint keeps the step scale for a resume."""
+    lines = []
+    tuner = small.with_config(iterations=4, eval_every=1, lr=3.0, revert_factor=1.01)
+    files = RunFiles(tmp_path / "run", "rise")
+    result = run_tuning(tuner, files, log=lines.append)
+    reverts = [line for line in lines if "back to the best gains" in line]
+    assert reverts, lines
+    doc, _ = files.load_checkpoint(run_fingerprint(small.problem, tuner.config, small.param))
+    assert doc["step_scale"] == 0.5 ** len(reverts)
+    costs = [float(r["heldout_cost"]) for r in result["history"]]
+    assert result["best"]["cost"] == min([tuner.evaluate_heldout(small.problem.initial_gains)["mean_cost"]] + costs)

@@ -61,15 +61,17 @@ def run_fingerprint(problem, config, param) -> dict:
 
     Everything that changes the sequence of iterates is in it: controller, free gains and
     their shapes, frozen gains, bounds, initial gains, dtype, model and scenario (hashes of
-    their numbers, and the scenario's name), the TuneConfig except ``iterations`` and
-    ``eval_every`` (a resumed run may be extended, or evaluated more or less often), the
+    their numbers, and the scenario's name), the TuneConfig except ``iterations`` and,
+    with ``revert_factor`` 0, ``eval_every`` (a resumed run may be extended, or evaluated
+    more or less often; Adam's returns to the best iterate happen at evaluations), the
     uncertainty spec, the loss and the rollout settings except the memory knobs. Note that
     with ``lr_schedule="cosine"`` or an annealed ``eps`` the schedule spans ``iterations``,
     so extending such a run changes the remaining steps.
     """
     config_fields = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
     config_fields.pop("iterations")
-    config_fields.pop("eval_every")
+    if not config.revert_factor:  # with returns to the best iterate, when it evaluates changes the iterates
+        config_fields.pop("eval_every")
     doc = {
         "controller": problem.controller,
         "free_gains": [f"{name}{list(param.shapes[name])}" for name in param.names],

@@ -61,6 +61,9 @@ def add_arguments(p) -> None:
     p.add_argument("--eps", type=common.positive_float, default=0.05, help="width of the training loss's smooth sign")
     p.add_argument("--eps-final", type=common.positive_float, default=None,
                    help="anneal the smooth sign's width geometrically to this (default: constant)")  # fmt: skip
+    p.add_argument("--revert-factor", type=common.nonnegative_float, default=1.5,
+                   help="Adam: when a held-out cost exceeds this x the best, continue from the best gains with half "
+                   "the step (0: never)")  # fmt: skip
     p.add_argument("--fixed-draws", action="store_true", help="one fixed training set instead of fresh draws")
     p.add_argument("--cvar", type=common.unit_interval, default=0.0,
                    help="tail-risk objective: mean of the worst fraction of draws (0: the mean)")  # fmt: skip
@@ -127,7 +130,7 @@ def prepare(args):
         TuneConfig, method=args.method, iterations=args.iterations, draws=args.draws,
         heldout_draws=args.heldout_draws, eval_every=args.eval_every, lr=args.lr,
         lr_schedule=args.lr_schedule, fresh_draws=not args.fixed_draws, eps=args.eps,
-        eps_final=args.eps_final, seed=args.seed, popsize=args.popsize,
+        eps_final=args.eps_final, seed=args.seed, popsize=args.popsize, revert_factor=args.revert_factor,
     )  # fmt: skip
     frozen = tuple(n.strip() for n in args.freeze.split(",") if n.strip())
     bounds = common.usage(parse_bounds, args.bound)

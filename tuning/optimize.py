@@ -222,6 +222,7 @@ def _run_adam(run: _Run, state):
     opt = _optimizer(config)
     z = tuner.place(param.initial_z)
     opt_state = opt.init(z)
+    step_scale = 1.0  # halved at every return to the best iterate
     if state is None:
         first, history = 0, []
         best = run.initial_best(z)
@@ -229,6 +230,7 @@ def _run_adam(run: _Run, state):
         opt_state = opt.init(z)
     else:
         first, history, best = run.restore(state)
+        step_scale = float(state[0].get("step_scale", 1.0))
         z = tuner.place(jnp.asarray(run.array(state[1], "z", (param.size,))))
         leaves, treedef = jax.tree.flatten(opt_state)
         restored = [run.array(state[1], f"opt_state_{i}", np.shape(x)).astype(x.dtype) for i, x in enumerate(leaves)]
@@ -237,12 +239,22 @@ def _run_adam(run: _Run, state):
         run.begin("training loss")
         loss, grad, _ = tuner.loss_and_grad(z, it)
         updates, opt_state = opt.update(grad, opt_state, z)
+        updates = jax.tree.map(lambda u: step_scale * u, updates)
         z, _ = restore_control_rate(tuner, tuner.place(optax.apply_updates(z, updates)), it + 1)
         held = math.nan
         if (it + 1) % config.eval_every == 0 or it == config.iterations - 1:
             held, best = run.improve(best, z, it)
+            if config.revert_factor and held > config.revert_factor * best["cost"]:
+                # The iterate has walked off (typically into draws that fail): continue from
+                # the best gains with a fresh Adam state and half the step.
+                step_scale *= 0.5
+                run.log(f"held-out cost {held:.4g} > {config.revert_factor:g} x best {best['cost']:.4g}: back to the "
+                        f"best gains (iteration {best['iteration'] + 1}), step x {step_scale:g}")  # fmt: skip
+                z, _ = restore_control_rate(tuner, tuner.place(jnp.asarray(best["z"], dtype=z.dtype)), it + 1)
+                opt_state = opt.init(z)
         arrays = {"z": z, **{f"opt_state_{i}": x for i, x in enumerate(jax.tree.leaves(opt_state))}}
-        run.end(it, config.iterations, history, float(loss), held, best, config.eps_at(it), {}, arrays)
+        doc = {"step_scale": step_scale}
+        run.end(it, config.iterations, history, float(loss), held, best, config.eps_at(it), doc, arrays)
     return {"best_gains": param.to_gains(jnp.asarray(best["z"])), "best": best, "history": history,
             "rollouts": tuner.rollouts, "z": np.asarray(z)}  # fmt: skip
 

@@ -41,6 +41,9 @@ class TuneConfig:
     lr: float = 0.05  # Adam step in log-gain units (0.05 ~ 5 % per step)
     lr_schedule: str = "constant"  # constant | cosine
     clip_norm: float = 1.0  # global-norm gradient clipping
+    # Adam: when a held-out evaluation costs more than this x the best so far, continue from
+    # the best gains with a fresh optimiser state and half the step (0: never).
+    revert_factor: float = 1.5
     fresh_draws: bool = True  # new training draws every iteration (else one fixed set)
     eps: float = 0.05  # smooth-sign width of the training loss at the start (the only width training uses)
     eps_final: float | None = None  # anneal geometrically to this width (None: constant)
@@ -66,6 +69,8 @@ class TuneConfig:
             value = getattr(self, name)
             if not _is_real(value) or not 0 < value < math.inf:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not _is_real(self.revert_factor) or not (self.revert_factor == 0 or 1 < self.revert_factor < math.inf):
+            raise ValueError(f"revert_factor must be 0 (off) or a finite number > 1, got {self.revert_factor!r}")
         if self.method == "cmaes" and self.popsize < 2:
             raise ValueError(f"CMA-ES needs popsize >= 2, got {self.popsize}")
         if self.method != "adam" and self.iterations < self.popsize:

@@ -1,10 +1,13 @@
-"""``rise-jax check-gains``: Lemma 2 / Theorem 2 gain conditions for a scenario and uncertainty set.
+"""``rise-jax check-gains``: Lemma 2 / Theorem 2 gain conditions for a scenario and uncertainty
+set, and the sampled loop's control-rate factors.
 
 Writes check.json (per channel: gains, sups of |N_d| and |N_d'|, required Lambda_3,
-margin, pass/fail; and the settings) and nd.png (|N_d,i(t)| of each channel's worst draw
-against Lambda_3,i and the required bound), and prints the table. Exit code 0 whether or
-not the conditions hold (it is a report); 2 on bad input. N_d depends only on the
-reference and the plant, so the rollout flags (dt, sign, filter) do not apply here.
+margin, pass/fail; per coordinate: the largest control-rate factor over the draws; and
+the settings) and nd.png (|N_d,i(t)| of each channel's worst draw against Lambda_3,i and
+the required bound), and prints both tables. Exit code 0 whether or not the conditions
+hold (it is a report); 2 on bad input. N_d depends only on the reference and the plant;
+the control-rate factor (rise_jax.control_rate) depends on the control period
+(--dt x --control-every).
 """
 
 from __future__ import annotations
@@ -17,6 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from rise_jax.cli import common
+from rise_jax.control_rate import CONTROL_RATE_LIMIT, coordinate_names, make_rate_factors
+from rise_jax.references import Scenario
+from rise_jax.rollout import SimSettings
 from rise_jax.output_files import write_figure, write_json
 from rise_jax.theory import check_conditions, nd_for_draws
 from rise_jax.uncertainty import sample_draws
@@ -27,6 +33,9 @@ def add_arguments(p) -> None:
     common.add_sampling_flags(p, draws_default=32)
     p.add_argument("--gains", default=None, help="RISE gains JSON (default: Table I)")
     p.add_argument("--time-step", type=common.positive_float, default=0.01, help="s, spacing of the time grid")
+    p.add_argument("--dt", type=common.time_step, default=1e-3, help="plant RK4 step, s (the control-rate check)")
+    p.add_argument("--control-every", type=common.positive_int, default=1,
+                   help="plant steps per control period (the control-rate check)")  # fmt: skip
     common.add_output_flags(p)
 
 
@@ -37,6 +46,10 @@ def prepare(args):
     spec = common.uncertainty_spec(args)
     if args.time_step > duration:
         raise common.UsageError(f"--time-step {args.time_step} is longer than the duration {duration} s")
+    period = args.dt * args.control_every
+    if period > 0.1:
+        raise common.UsageError(f"control period --dt x --control-every = {period:g} s is longer than 0.1 s")
+    settings = common.usage(SimSettings, duration=duration, dt=args.dt, control_every=args.control_every, record=False)
     n_times = int(duration / args.time_step) + 1
     if n_times > 1_000_000:
         raise common.UsageError(f"--time-step {args.time_step} gives {n_times} times; use a coarser grid")
@@ -52,10 +65,23 @@ def prepare(args):
         if not (np.all(np.isfinite(n_d)) and np.all(np.isfinite(n_d_dot))):
             raise common.UsageError("N_d is not finite on this trajectory (roll/pitch at the Euler singularity?)")
         checks = check_conditions(gains, n_d, n_d_dot, model.n_joints)
+        axes = (0, None, None, Scenario(reference=None, disturbance=0))  # each draw's plant and disturbance
+        rate = jax.jit(jax.vmap(make_rate_factors(model, "rise", settings), in_axes=axes))
+        batched = scenario._replace(disturbance=draws.disturbance)
+        factors = np.max(np.asarray(rate(draws.params, nominal, gains, batched)), axis=0)
+        names = coordinate_names(model.n_joints)
         doc = {
             "channels": [dict(c._asdict(), passed=c.passed) for c in checks],
             "all_passed": all(c.passed for c in checks),
             "failed": [f"{c.subsystem}:{c.channel}" for c in checks if not c.passed],
+            "control_rate": {
+                "period_s": settings.control_period,
+                "limit": CONTROL_RATE_LIMIT,
+                "max_factor_over_draws": dict(zip(names, factors.tolist())),
+                "above_limit": [n for n, c in zip(names, factors) if c > CONTROL_RATE_LIMIT],
+                "definition": "c_j = -h dqdd_j/dqd_j at t = 0 (h: control period; velocity gain / true inertia "
+                "x h): above 1 one period overshoots a velocity error, above 2 the sampled loop chatters",
+            },
             "gains_file": args.gains,
             "scenario": args.scenario,
             "disturbance": not args.no_disturbance,
@@ -71,6 +97,7 @@ def prepare(args):
         write_json(out / "check.json", doc)
         plot_nd(times, n_d, checks, out / "nd.png", title=f"scenario {args.scenario}, {spec.distribution} {spec.magnitude}")
         print(format_table(checks))
+        print(format_rate_table(names, factors, settings.control_period))
         print(f"{sum(c.passed for c in checks)}/{len(checks)} channels meet all conditions; {args.draws} draws, "
               f"{len(times)} times, {wall:.1f} s -> {out}")  # fmt: skip
         return 0
@@ -88,6 +115,16 @@ def format_table(checks) -> str:
             f"{c.subsystem + ':' + c.channel:<10} {c.lambda2:>8.3g} {c.lambda3:>9.4g} {c.sup_nd:>9.4g} "
             f"{c.sup_nd_dot:>9.4g} {c.required_lambda3:>9.4g} {c.margin:>+9.3g}  {flags}"
         )
+    return "\n".join(rows)
+
+
+def format_rate_table(names, factors, period: float) -> str:
+    """The largest control-rate factor per coordinate, flagged above the limit and above 2."""
+    rows = [f"control rate (period {period:g} s): largest factor c over the draws; > {CONTROL_RATE_LIMIT:g} "
+            "overshoots a velocity error every period, > 2 chatters"]  # fmt: skip
+    for name, c in zip(names, factors):
+        flag = "CHATTERS" if c > 2 else ("over" if c > CONTROL_RATE_LIMIT else "ok")
+        rows.append(f"  {name:<8} {c:>8.3f}  {flag}")
     return "\n".join(rows)
 
 

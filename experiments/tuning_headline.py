@@ -1,0 +1,193 @@
+"""The tuning headline: Adam against CMA-ES, TPE and random search at one budget, then the
+tuned gains against Table I on independent Monte Carlo draws.
+
+Every step is a ``rise-jax`` command (printed before it runs, so each number in the
+output can be reproduced on its own); a step whose output folder already holds its result
+is not run again, so the script can be resumed or re-aggregated.
+
+    python -m experiments.tuning_headline --out results/headline
+
+1. ``rise-jax tune`` for RISE with --method adam, cmaes, tpe and random: scenario 2, the
+   same 8 training draws per step (per-body uniform +-30 %), the same 32 held-out draws,
+   actuator limits on, 15 s, from ``rise_hand_tuned.json``; the budget is
+   ``--iterations x 8`` rollouts for every method. DOB and ASMC are tuned by Adam with
+   the same command from their shipped gains.
+2. ``rise-jax montecarlo`` with the exact sign, saturation on, on draws no tuner saw
+   (``--seed 7``): every gain set on scenario 2 and on the figure-eight.
+3. ``table.md`` (both tables) and ``curves.png`` (best held-out cost against rollouts and
+   against wall-clock seconds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+GAINS = Path("rise_jax/data/gains")
+METHODS = ("adam", "cmaes", "tpe", "random")
+SCENARIOS = ("2", "figure_eight")
+
+
+def run(argv: list[str], done: Path) -> None:
+    """Run ``rise-jax ARGV`` unless ``done`` exists; print the command either way."""
+    line = "rise-jax " + " ".join(argv)
+    if done.exists():
+        print(f"[have] {line}", flush=True)
+        return
+    print(f"[run]  {line}", flush=True)
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "rise_jax.cli.main", *argv], check=True)
+    print(f"       {time.perf_counter() - start:.0f} s", flush=True)
+
+
+def tune_argv(controller: str, method: str, out: Path, iterations: int) -> list[str]:
+    argv = ["tune", "--controller", controller, "--scenario", "2", "--draws", "8", "--heldout-draws", "32",
+            "--iterations", str(iterations), "--eval-every", "5", "--method", method, "--out", str(out)]  # fmt: skip
+    if controller == "rise":
+        argv += ["--gains", str(GAINS / "rise_hand_tuned.json"), "--enforce-theorem2"]
+    return argv
+
+
+def history(folder: Path) -> list[dict]:
+    with open(folder / "history.csv") as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def first_reaching(rows: list[dict], cost: float, key: str):
+    """The first ``key`` (rollouts or wall_time_s) at which the best held-out cost is <= ``cost``."""
+    for row in rows:
+        if row["best_heldout_cost"] <= cost:
+            return row[key]
+    return None
+
+
+def method_rows(tunes: Path) -> list[dict]:
+    rows = []
+    for method in METHODS:
+        folder = tunes / f"rise_{method}"
+        report = json.loads((folder / "report.json").read_text())
+        rows.append({"method": method, "report": report, "history": history(folder)})
+    best_baseline = min(r["report"]["tuned"]["mean_cost"] for r in rows if r["method"] != "adam")
+    for r in rows:
+        r["rollouts_to_best_baseline"] = first_reaching(r["history"], best_baseline, "rollouts")
+        r["seconds_to_best_baseline"] = first_reaching(r["history"], best_baseline, "wall_time_s")
+    return rows, best_baseline
+
+
+def mm(block: dict, name: str, stat: str) -> str:
+    value = block["metrics"][name][stat]
+    return "n/a" if value is None else f"{1e3 * value:.3g}"
+
+
+def montecarlo_table(mc: Path, sets: list[tuple[str, str, str]]) -> list[str]:
+    lines = [
+        "| scenario | gains | ok / draws | 95 % CI | controllable median [mm] | controllable p95 [mm] "
+        "| true-CoM median [mm] | offset floor median [mm] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for scenario in SCENARIOS:
+        for name, _, _ in sets:
+            path = mc / scenario / name / "summary.json"
+            if not path.exists():
+                continue
+            block = json.loads(path.read_text())
+            low, high = block["success_ci"]
+            lines.append(
+                f"| {scenario} | {name} | {block['successes']} / {block['draws']} | [{low:.3f}, {high:.3f}] "
+                f"| {mm(block, 'final_rms_com_estimate_error_norm_m', 'median')} "
+                f"| {mm(block, 'final_rms_com_estimate_error_norm_m', 'p95')} "
+                f"| {mm(block, 'final_rms_position_error_norm_m', 'median')} "
+                f"| {mm(block, 'final_rms_com_offset_norm_m', 'median')} |"
+            )
+    return lines
+
+
+def plot_curves(rows: list[dict], png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for r in rows:
+        h = r["history"]
+        start = r["report"]["initial"]["mean_cost"]
+        for ax, key in zip(axes, ("rollouts", "wall_time_s")):
+            ax.step([0] + [row[key] for row in h], [start] + [row["best_heldout_cost"] for row in h],
+                    where="post", label=r["method"])  # fmt: skip
+    for ax, label in zip(axes, ("training rollouts", "wall-clock s (compile included)")):
+        ax.set_xlabel(label)
+        ax.set_ylabel("best held-out cost (32 draws, exact sign)")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.suptitle("RISE on scenario 2, per-body +-30 %, 15 s, from rise_hand_tuned.json")
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", required=True, help="folder for every run and the tables")
+    p.add_argument("--iterations", type=int, default=60, help="budget: iterations x 8 rollouts per method")
+    p.add_argument("--mc-draws", type=int, default=500, help="Monte Carlo draws per gain set and scenario")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    tunes, mc = out / "tune", out / "mc"
+    for method in METHODS:
+        folder = tunes / f"rise_{method}"
+        run(tune_argv("rise", method, folder, args.iterations), folder / "report.json")
+    for controller in ("dob", "asmc"):
+        folder = tunes / f"{controller}_adam"
+        run(tune_argv(controller, "adam", folder, args.iterations), folder / "report.json")
+    sets = [
+        ("rise Table I", "rise", str(GAINS / "rise_table1.json")),
+        ("rise hand-tuned", "rise", str(GAINS / "rise_hand_tuned.json")),
+        ("rise tuned (Adam)", "rise", str(tunes / "rise_adam" / "gains.json")),
+        ("dob shipped", "dob", str(GAINS / "dob.json")),
+        ("dob tuned (Adam)", "dob", str(tunes / "dob_adam" / "gains.json")),
+        ("asmc shipped", "asmc", str(GAINS / "asmc.json")),
+        ("asmc tuned (Adam)", "asmc", str(tunes / "asmc_adam" / "gains.json")),
+    ]
+    for scenario in SCENARIOS:
+        for name, controller, gains in sets:
+            if scenario != "2" and not name.startswith("rise"):
+                continue  # the figure-eight checks the RISE result off its training trajectory
+            folder = mc / scenario / name
+            argv = ["montecarlo", "--scenario", scenario, "--controller", controller, "--gains", gains,
+                    "--draws", str(args.mc_draws), "--saturate", "--seed", "7", "--out", str(folder)]  # fmt: skip
+            run(argv, folder / "summary.json")
+    rows, best_baseline = method_rows(tunes)
+    lines = [
+        f"Best held-out cost of the derivative-free baselines: {best_baseline:.4g}.",
+        "",
+        "| method | initial → best held-out cost | best at rollouts | rollouts used | wall [s] "
+        "| rollouts to the best baseline's cost | seconds to it |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        rep, h = r["report"], r["history"]
+        best_row = min(h, key=lambda row: row["best_heldout_cost"] if math.isfinite(row["best_heldout_cost"]) else math.inf)
+        reach_r, reach_s = r["rollouts_to_best_baseline"], r["seconds_to_best_baseline"]
+        lines.append(
+            f"| {r['method']} | {rep['initial']['mean_cost']:.4g} → {rep['tuned']['mean_cost']:.4g} "
+            f"| {int(first_reaching(h, best_row['best_heldout_cost'], 'rollouts'))} | {rep['rollouts_used']} "
+            f"| {rep['wall_time_s']:.0f} | {'-' if reach_r is None else int(reach_r)} "
+            f"| {'-' if reach_s is None else f'{reach_s:.0f}'} |"
+        )
+    lines += ["", *montecarlo_table(mc, sets)]
+    (out / "table.md").write_text("\n".join(lines) + "\n")
+    plot_curves(rows, out / "curves.png")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

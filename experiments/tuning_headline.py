@@ -29,6 +29,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 GAINS = Path("rise_jax/data/gains")
 METHODS = ("adam", "cmaes", "tpe", "random")
 SCENARIOS = ("2", "figure_eight")
@@ -65,6 +67,23 @@ def first_reaching(rows: list[dict], cost: float, key: str):
         if row["best_heldout_cost"] <= cost:
             return row[key]
     return None
+
+
+def step_cost(rows: list[dict]) -> dict:
+    """Adam's steady step against the forward pass of the same 8-draw batch, from history.csv.
+
+    Adam: the median lap of iterations without a held-out evaluation. CMA-ES: every
+    generation scores 8 candidates on 8 draws and evaluates 32 held-out draws, i.e. 12
+    forward batches of 8 draws, so one forward batch is the median generation lap / 12.
+    The first lap of each run (compiles) is left out.
+    """
+    def laps(h, evaluated):
+        return [b["wall_time_s"] - a["wall_time_s"] for a, b in zip(h[1:], h[2:]) if math.isnan(b["heldout_cost"]) != evaluated]
+
+    by_method = {r["method"]: r["history"] for r in rows}
+    step = float(np.median(laps(by_method["adam"], evaluated=False)))
+    forward = float(np.median(laps(by_method["cmaes"], evaluated=True))) / 12.0
+    return {"adam_step_s": step, "forward_batch_s": forward, "ratio": step / forward}
 
 
 def method_rows(tunes: Path) -> list[dict]:
@@ -182,7 +201,9 @@ def main(argv=None) -> int:
             f"| {rep['wall_time_s']:.0f} | {'-' if reach_r is None else int(reach_r)} "
             f"| {'-' if reach_s is None else f'{reach_s:.0f}'} |"
         )
-    lines += ["", *montecarlo_table(mc, sets)]
+    cost = step_cost(rows)
+    lines += ["", f"Adam step {cost['adam_step_s']:.2f} s against a forward batch of the same 8 draws "
+              f"{cost['forward_batch_s']:.2f} s: ratio {cost['ratio']:.1f}.", "", *montecarlo_table(mc, sets)]
     (out / "table.md").write_text("\n".join(lines) + "\n")
     plot_curves(rows, out / "curves.png")
     print("\n".join(lines))

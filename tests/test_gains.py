@@ -158,6 +158,9 @@ SEARCH_STARTS = {"rise_search.json": None, "dob.json": "dob_initial.json", "asmc
 SEARCH_FACTORS = (0.5, 1.0, 2.0, 4.0)
 
 
+TUNED_FILES = {"rise_tuned.json", "dob_tuned.json", "asmc_tuned.json"}  # tests/test_tuned_gains.py
+
+
 def _shipped(filename):
     from importlib import resources
 
@@ -172,7 +175,7 @@ def test_shipped_files_load_directly(no_warnings):
     from rise_jax.gains import DEFAULT_FILES
 
     files = sorted(p.name for p in (resources.files("rise_jax.data") / "gains").iterdir() if p.name.endswith(".json"))
-    assert set(DEFAULT_FILES.values()) | set(SEARCH_STARTS) | {"rise_hand_tuned.json"} == set(files)
+    assert set(DEFAULT_FILES.values()) | set(SEARCH_STARTS) | {"rise_hand_tuned.json"} | TUNED_FILES == set(files)
     for filename in files:
         raw, (name, gains) = _shipped(filename)
         assert name == raw["controller"] and set(gains) == set(raw) - {"controller"}

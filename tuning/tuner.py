@@ -18,7 +18,9 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
 from rise_jax import metrics as schema
+from rise_jax.control_rate import coordinate_names, make_rate_factors
 from rise_jax.devices import draw_mesh, shard_draws
+from rise_jax.references import Scenario
 from rise_jax.rollout import OK, STATUS_NAMES, SimSettings
 from rise_jax.scenario_family import ScenarioFamily, sample_scenarios
 from rise_jax.statistics import clopper_pearson
@@ -144,6 +146,8 @@ class Tuner:
         eval_settings = replace(p.settings, record=False, control=replace(p.settings.control, sign="exact"))
         self.evaluate_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss, family)
         self.scenario_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss) if family else None
+        rate_axes = (0, None, None, Scenario(reference=0 if family else None, disturbance=0))
+        self.heldout_rate_fn = jax.jit(jax.vmap(make_rate_factors(p.model, p.controller, eval_settings), in_axes=rate_axes))
         self._replicated = NamedSharding(draw_mesh(), PartitionSpec())
         self._called: set = set()  # (program, batch size) run so far; shared by with_config, like the functions
         self._set_streams()
@@ -236,7 +240,13 @@ class Tuner:
         draws, keys, scenario = self.heldout
         p = self.problem
         costs, m = self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys)
-        return heldout_report(np.asarray(costs), m, p.settings)
+        report = heldout_report(np.asarray(costs), m, p.settings)
+        factors = np.asarray(self.heldout_rate_fn(draws.params, p.nominal, self.place(gains),
+                                                  scenario._replace(disturbance=draws.disturbance)))  # fmt: skip
+        worst = factors.max(axis=0)
+        report["max_control_rate_factor"] = float(worst.max())
+        report["max_control_rate_factor_at"] = coordinate_names(p.model.n_joints)[int(np.argmax(worst))]
+        return report
 
     def evaluate_scenario(self, gains) -> dict | None:
         """With a family: the held-out plant draws on the problem's named scenario; else None."""

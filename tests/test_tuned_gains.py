@@ -1,0 +1,76 @@
+"""The shipped tuned gains (rise_tuned.json, dob_tuned.json, asmc_tuned.json).
+
+They were produced by ``python -m experiments.tuning_headline`` (docs/results.md). The
+fast checks: each file loads, stays inside the control-rate limit on draws it was not
+tuned on, and the RISE file keeps Theorem 2 and beats Table I on a short horizon. The
+full claim (500 draws, 15 s) is the experiment; a 32-draw, 15 s version runs under -m slow.
+"""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rise_jax
+from rise_jax.control_rate import make_rate_factors
+from rise_jax.gains import load_gains, theorem2_violations
+from rise_jax.references import Scenario, paper_scenario
+from rise_jax.rollout import OK, SimSettings, make_rollout
+from rise_jax.uncertainty import UncertaintySpec, sample_draws
+
+TUNED = {"rise": "rise_tuned.json", "dob": "dob_tuned.json", "asmc": "asmc_tuned.json"}
+GAINS_DIR = Path(rise_jax.__file__).parent / "data" / "gains"
+
+
+def _load(controller):
+    return {k: jnp.asarray(v) for k, v in load_gains(GAINS_DIR / TUNED[controller], 2, controller, warn=False)[1].items()}
+
+
+def _draws(count, seed=11):
+    model, nominal = rise_jax.paper_model()
+    scenario = paper_scenario(2)
+    draws = sample_draws(jax.random.PRNGKey(seed), nominal, scenario.disturbance, UncertaintySpec(), jnp.arange(count))
+    return model, nominal, scenario, draws
+
+
+@pytest.mark.parametrize("controller", list(TUNED))
+def test_tuned_gains_stay_inside_the_control_rate_limit(controller):
+    """Tuned with c <= 1 on its training draws; on 16 other draws no coordinate comes near 2."""
+    model, nominal, scenario, draws = _draws(16)
+    settings = SimSettings(duration=1.0)
+    rate = jax.jit(jax.vmap(make_rate_factors(model, controller, settings),
+                            in_axes=(0, None, None, Scenario(reference=None, disturbance=0))))  # fmt: skip
+    factors = np.asarray(rate(draws.params, nominal, _load(controller), scenario._replace(disturbance=draws.disturbance)))
+    assert np.max(factors) < 1.25, factors.max(axis=0)
+
+
+def test_rise_tuned_keeps_theorem2_and_beats_table_i_on_a_short_horizon():
+    """4 per-body draws, 3 s, saturation on, exact sign: every draw succeeds with both gain
+    sets, and the tuned controllable (estimated-CoM) error is under half of Table I's."""
+    assert theorem2_violations("rise", {k: np.asarray(v) for k, v in _load("rise").items()}, 2) == []
+    model, nominal, scenario, draws = _draws(4)
+    run = jax.jit(jax.vmap(make_rollout(model, "rise", SimSettings(duration=3.0, saturate=True, record=False)),
+                           in_axes=(0, None, None, Scenario(reference=None, disturbance=0))))  # fmt: skip
+    batched = scenario._replace(disturbance=draws.disturbance)
+    table = run(draws.params, nominal, rise_jax.default_gains("rise"), batched).metrics
+    tuned = run(draws.params, nominal, _load("rise"), batched).metrics
+    assert np.all(np.asarray(table.status) == OK) and np.all(np.asarray(tuned.status) == OK)
+    error = lambda m: np.linalg.norm(np.asarray(m.rms_com_estimate_error), axis=1)  # noqa: E731
+    assert np.all(error(tuned) < 0.5 * error(table)), (error(tuned), error(table))
+
+
+@pytest.mark.slow
+def test_rise_tuned_is_twenty_times_below_table_i_at_full_horizon():
+    """32 per-body draws, 15 s: all succeed, and the median final-5-s controllable error is
+    at least 20 x below Table I's (the 500-draw version is experiments.tuning_headline)."""
+    model, nominal, scenario, draws = _draws(32, seed=13)
+    run = jax.jit(jax.vmap(make_rollout(model, "rise", SimSettings(duration=15.0, saturate=True, record=False)),
+                           in_axes=(0, None, None, Scenario(reference=None, disturbance=0))))  # fmt: skip
+    batched = scenario._replace(disturbance=draws.disturbance)
+    table = run(draws.params, nominal, rise_jax.default_gains("rise"), batched).metrics
+    tuned = run(draws.params, nominal, _load("rise"), batched).metrics
+    assert np.all(np.asarray(tuned.status) == OK)
+    final = lambda m: np.median(np.linalg.norm(np.asarray(m.final_rms_com_estimate_error), axis=1))  # noqa: E731
+    assert final(tuned) * 20 <= final(table), (final(tuned), final(table))

@@ -14,7 +14,9 @@ is not run again, so the script can be resumed or re-aggregated.
    the same command from their shipped gains.
 2. ``rise-jax montecarlo`` with the exact sign, saturation on, on draws no tuner saw
    (``--seed 7``): every gain set on scenario 2 and on the figure-eight.
-3. ``table.md`` (both tables) and ``curves.png`` (best held-out cost against rollouts and
+3. RISE (Table I, hand-tuned, tuned) on ``--mc-draws`` held-out trajectories of the
+   default scenario family, each with its own per-body plant (the tuner's held-out report).
+4. ``table.md`` (the tables) and ``curves.png`` (best held-out cost against rollouts and
    against wall-clock seconds).
 """
 
@@ -127,6 +129,52 @@ def montecarlo_table(mc: Path, sets: list[tuple[str, str, str]]) -> list[str]:
     return lines
 
 
+def family_report(gains_path: str, draws: int, done: Path) -> dict:
+    """RISE on ``draws`` held-out trajectories of the default scenario family (each with its
+    own per-body plant), exact sign, saturation on, 15 s: the tuner's held-out report."""
+    if done.exists():
+        print(f"[have] family evaluation of {gains_path}", flush=True)
+        return json.loads(done.read_text())
+    print(f"[run]  family evaluation of {gains_path}: {draws} draws", flush=True)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from rise_jax.gains import load_gains
+    from rise_jax.model import paper_model
+    from rise_jax.references import paper_scenario
+    from rise_jax.rollout import SimSettings
+    from rise_jax.scenario_family import default_family
+    from tuning.optimize import Problem, TuneConfig, Tuner
+    from tuning.parametrize import GainParametrization
+
+    model, nominal = paper_model()
+    gains = load_gains(gains_path, model.n_joints, "rise", warn=False)[1]
+    problem = Problem(model, nominal, paper_scenario(2), "rise", gains, SimSettings(saturate=True, record=False),
+                      family=default_family(model.n_joints))  # fmt: skip
+    tuner = Tuner(problem, TuneConfig(draws=1, heldout_draws=draws, seed=7), GainParametrization("rise", gains))
+    report = tuner.evaluate_heldout(gains)
+    done.parent.mkdir(parents=True, exist_ok=True)
+    done.write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+def family_table(reports: dict) -> list[str]:
+    lines = ["| gains (default family, held-out trajectories) | ok / draws | 95 % CI | controllable median [mm] "
+             "| controllable p95 [mm] | true-CoM median [mm] | offset floor median [mm] |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
+
+    def m(r, key):
+        return "n/a" if r[key] is None else f"{1e3 * r[key]:.3g}"
+
+    for name, r in reports.items():
+        low, high = r["success_ci"]
+        ok = r["status_counts"]["ok"]
+        lines.append(f"| {name} | {ok} / {r['draws']} | [{low:.3f}, {high:.3f}] "
+                     f"| {m(r, 'median_final_rms_com_estimate_error_norm_m')} | {m(r, 'p95_final_rms_com_estimate_error_norm_m')} "
+                     f"| {m(r, 'median_final_rms_position_error_norm_m')} | {m(r, 'median_final_rms_com_offset_norm_m')} |")  # fmt: skip
+    return lines
+
+
 def plot_curves(rows: list[dict], png: Path) -> None:
     import matplotlib
 
@@ -183,6 +231,8 @@ def main(argv=None) -> int:
             argv = ["montecarlo", "--scenario", scenario, "--controller", controller, "--gains", gains,
                     "--draws", str(args.mc_draws), "--saturate", "--seed", "7", "--out", str(folder)]  # fmt: skip
             run(argv, folder / "summary.json")
+    family = {name: family_report(gains, args.mc_draws, out / "family" / f"{name}.json")
+              for name, controller, gains in sets[:3]}  # fmt: skip
     rows, best_baseline = method_rows(tunes)
     lines = [
         f"Best held-out cost of the derivative-free baselines: {best_baseline:.4g}.",
@@ -203,7 +253,7 @@ def main(argv=None) -> int:
         )
     cost = step_cost(rows)
     lines += ["", f"Adam step {cost['adam_step_s']:.2f} s against a forward batch of the same 8 draws "
-              f"{cost['forward_batch_s']:.2f} s: ratio {cost['ratio']:.1f}.", "", *montecarlo_table(mc, sets)]
+              f"{cost['forward_batch_s']:.2f} s: ratio {cost['ratio']:.1f}.", "", *montecarlo_table(mc, sets), "", *family_table(family)]
     (out / "table.md").write_text("\n".join(lines) + "\n")
     plot_curves(rows, out / "curves.png")
     print("\n".join(lines))

@@ -10,14 +10,19 @@ is not run again, so the script can be resumed or re-aggregated.
 1. ``rise-jax tune`` for RISE with --method adam, cmaes, tpe and random: scenario 2, the
    same 8 training draws per step (per-body uniform +-30 %), the same 32 held-out draws,
    actuator limits on, 15 s, from ``rise_hand_tuned.json``; the budget is
-   ``--iterations x 8`` rollouts for every method. DOB and ASMC are tuned by Adam with
-   the same command from their shipped gains.
-2. ``rise-jax montecarlo`` with the exact sign, saturation on, on draws no tuner saw
-   (``--seed 7``): every gain set on scenario 2 and on the figure-eight.
-3. RISE (Table I, hand-tuned, tuned) on ``--mc-draws`` held-out trajectories of the
+   ``--iterations x 8`` rollouts for every method. DOB and ASMC are tuned by the same
+   Adam command from their shipped gains.
+2. Back-off: the Adam gains sit close to where a few draws in a hundred fail. The gains
+   g(a) = g_start^(1 - a) g_tuned^a (log-gain space, g_start: the tuner's starting point
+   after its control-rate restoration) for a in BACKOFF are scored on ``--mc-draws``
+   VALIDATION draws (``--seed 11``); the largest a with every draw successful becomes
+   ``rise_tuned.json``.
+3. ``rise-jax montecarlo`` with the exact sign, saturation on, on TEST draws no tuner or
+   back-off saw (``--seed 7``): every gain set on scenario 2, RISE also on the figure-eight.
+4. RISE (Table I, Adam, rise_tuned.json) on ``--mc-draws`` held-out trajectories of the
    default scenario family, each with its own per-body plant (the tuner's held-out report).
-4. ``table.md`` (the tables) and ``curves.png`` (best held-out cost against rollouts and
-   against wall-clock seconds).
+5. ``table.md`` (the tables), ``curves.png`` (best held-out cost against rollouts and
+   against wall-clock seconds) and ``rise_tuned.json``.
 """
 
 from __future__ import annotations
@@ -35,24 +40,31 @@ import numpy as np
 
 GAINS = Path("rise_jax/data/gains")
 METHODS = ("adam", "cmaes", "tpe", "random")
-SCENARIOS = ("2", "figure_eight")
+SCENARIOS = {"2": "2", "figure_eight": "rise_jax/data/scenarios/figure_eight.toml"}  # name -> --scenario
+BACKOFF = (1.0, 0.85, 0.7, 0.5)
 
 
 def run(argv: list[str], done: Path) -> None:
-    """Run ``rise-jax ARGV`` unless ``done`` exists; print the command either way."""
+    """Run ``rise-jax ARGV`` unless ``done`` exists; print the command either way.
+
+    A folder left by an interrupted run (no ``done``) is overwritten (``--force``).
+    """
     line = "rise-jax " + " ".join(argv)
     if done.exists():
         print(f"[have] {line}", flush=True)
         return
+    if done.parent.exists():
+        argv = [*argv, "--force"]
     print(f"[run]  {line}", flush=True)
     start = time.perf_counter()
     subprocess.run([sys.executable, "-m", "rise_jax.cli.main", *argv], check=True)
     print(f"       {time.perf_counter() - start:.0f} s", flush=True)
 
 
-def tune_argv(controller: str, method: str, out: Path, iterations: int) -> list[str]:
-    argv = ["tune", "--controller", controller, "--scenario", "2", "--draws", "8", "--heldout-draws", "32",
-            "--iterations", str(iterations), "--eval-every", "5", "--method", method, "--out", str(out)]  # fmt: skip
+def tune_argv(controller: str, method: str, out: Path, iterations: int, draws: int = 8, heldout: int = 32,
+              extra: tuple = ()) -> list[str]:  # fmt: skip
+    argv = ["tune", "--controller", controller, "--scenario", "2", "--draws", str(draws), "--heldout-draws", str(heldout),
+            "--iterations", str(iterations), "--eval-every", "5", "--method", method, *extra, "--out", str(out)]  # fmt: skip
     if controller == "rise":
         argv += ["--gains", str(GAINS / "rise_hand_tuned.json"), "--enforce-theorem2"]
     return argv
@@ -106,15 +118,15 @@ def mm(block: dict, name: str, stat: str) -> str:
     return "n/a" if value is None else f"{1e3 * value:.3g}"
 
 
-def montecarlo_table(mc: Path, sets: list[tuple[str, str, str]]) -> list[str]:
+def montecarlo_table(mc: Path, sets: list[tuple[str, str, str, str]]) -> list[str]:
     lines = [
         "| scenario | gains | ok / draws | 95 % CI | controllable median [mm] | controllable p95 [mm] "
         "| true-CoM median [mm] | offset floor median [mm] |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for scenario in SCENARIOS:
-        for name, _, _ in sets:
-            path = mc / scenario / name / "summary.json"
+        for name, slug, _, _ in sets:
+            path = mc / scenario / slug / "summary.json"
             if not path.exists():
                 continue
             block = json.loads(path.read_text())
@@ -200,6 +212,19 @@ def plot_curves(rows: list[dict], png: Path) -> None:
     plt.close(fig)
 
 
+def backoff_gains(start: dict, tuned: dict, a: float) -> dict:
+    """g_start^(1 - a) g_tuned^a, entry by entry (every gain is positive)."""
+    return {k: np.exp((1 - a) * np.log(np.asarray(start[k], float)) + a * np.log(np.asarray(tuned[k], float))).tolist()
+            for k in tuned if k != "controller"}  # fmt: skip
+
+
+def montecarlo(scenario: str, controller: str, gains: str, draws: int, seed: int, folder: Path) -> dict:
+    argv = ["montecarlo", "--scenario", SCENARIOS.get(scenario, scenario), "--controller", controller, "--gains", gains,
+            "--draws", str(draws), "--saturate", "--seed", str(seed), "--out", str(folder)]  # fmt: skip
+    run(argv, folder / "summary.json")
+    return json.loads((folder / "summary.json").read_text())
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="folder for every run and the tables")
@@ -214,25 +239,39 @@ def main(argv=None) -> int:
     for controller in ("dob", "asmc"):
         folder = tunes / f"{controller}_adam"
         run(tune_argv(controller, "adam", folder, args.iterations), folder / "report.json")
-    sets = [
-        ("rise Table I", "rise", str(GAINS / "rise_table1.json")),
-        ("rise hand-tuned", "rise", str(GAINS / "rise_hand_tuned.json")),
-        ("rise tuned (Adam)", "rise", str(tunes / "rise_adam" / "gains.json")),
-        ("dob shipped", "dob", str(GAINS / "dob.json")),
-        ("dob tuned (Adam)", "dob", str(tunes / "dob_adam" / "gains.json")),
-        ("asmc shipped", "asmc", str(GAINS / "asmc.json")),
-        ("asmc tuned (Adam)", "asmc", str(tunes / "asmc_adam" / "gains.json")),
+    # Back-off on validation draws (seed 11), never on the test draws (seed 7).
+    tuned = json.loads((tunes / "rise_adam" / "gains.json").read_text())
+    start = json.loads((tunes / "rise_adam" / "start_gains.json").read_text())
+    chosen = None
+    for a in BACKOFF:
+        path = out / "backoff" / f"a{a:g}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"controller": "rise", **backoff_gains(start, tuned, a)}, indent=2) + "\n")
+        block = montecarlo("2", "rise", str(path), args.mc_draws, 11, out / "backoff" / f"validation_a{a:g}")
+        print(f"       back-off a = {a:g}: {block['successes']}/{block['draws']} ok on the validation draws", flush=True)
+        if block["successes"] == block["draws"]:
+            chosen = path
+            break
+    shipped = out / "rise_tuned.json"
+    shipped.write_text((chosen or path).read_text())
+    sets = [  # (label, folder, controller, gains file)
+        ("rise Table I", "rise_table1", "rise", str(GAINS / "rise_table1.json")),
+        ("rise hand-tuned", "rise_hand_tuned", "rise", str(GAINS / "rise_hand_tuned.json")),
+        ("rise Adam", "rise_adam", "rise", str(tunes / "rise_adam" / "gains.json")),
+        (f"rise_tuned.json (Adam, back-off a = {json.loads(shipped.read_text()) and (chosen or path).stem[1:]}, validated on seed 11)",
+         "rise_tuned", "rise", str(shipped)),  # fmt: skip
+        ("dob shipped", "dob", "dob", str(GAINS / "dob.json")),
+        ("dob_tuned.json (Adam)", "dob_adam", "dob", str(tunes / "dob_adam" / "gains.json")),
+        ("asmc shipped", "asmc", "asmc", str(GAINS / "asmc.json")),
+        ("asmc_tuned.json (Adam)", "asmc_adam", "asmc", str(tunes / "asmc_adam" / "gains.json")),
     ]
     for scenario in SCENARIOS:
-        for name, controller, gains in sets:
-            if scenario != "2" and not name.startswith("rise"):
+        for label, slug, controller, gains in sets:
+            if scenario != "2" and slug not in ("rise_table1", "rise_adam", "rise_tuned"):
                 continue  # the figure-eight checks the RISE result off its training trajectory
-            folder = mc / scenario / name
-            argv = ["montecarlo", "--scenario", scenario, "--controller", controller, "--gains", gains,
-                    "--draws", str(args.mc_draws), "--saturate", "--seed", "7", "--out", str(folder)]  # fmt: skip
-            run(argv, folder / "summary.json")
-    family = {name: family_report(gains, args.mc_draws, out / "family" / f"{name}.json")
-              for name, controller, gains in sets[:3]}  # fmt: skip
+            montecarlo(scenario, controller, gains, args.mc_draws, 7, mc / scenario / slug)
+    family = {label: family_report(gains, args.mc_draws, out / "family" / f"{slug}.json")
+              for label, slug, controller, gains in sets if slug in ("rise_table1", "rise_adam", "rise_tuned")}  # fmt: skip
     rows, best_baseline = method_rows(tunes)
     lines = [
         f"Best held-out cost of the derivative-free baselines: {best_baseline:.4g}.",

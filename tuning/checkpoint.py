@@ -118,6 +118,10 @@ class RunFiles:
     def write_best(self, gains: dict) -> None:
         save_gains(self.out / "best_gains.json", self.controller, gains)  # atomic
 
+    def write_start(self, gains: dict) -> None:
+        """start_gains.json: where the optimiser starts, after the control-rate restoration."""
+        save_gains(self.out / "start_gains.json", self.controller, gains)
+
     def save_checkpoint(self, doc: dict, arrays: dict) -> None:
         """Arrays file first, then checkpoint.json (the commit point), both fsynced."""
         buffer = io.BytesIO()

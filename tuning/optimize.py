@@ -190,6 +190,7 @@ class _Run:
             return z
         self._announce("control-rate check", self.tuner.config.draws)
         restored, steps = restore_control_rate(self.tuner, z, iteration)
+        self.files.write_start(self.tuner.param.to_gains(jnp.asarray(restored)))
         if steps:
             moved = moved_gains(self.tuner.param, z, restored)
             self.log(f"control-rate limit {self.tuner.problem.loss.rate_limit:g} restored in {steps} steps: "

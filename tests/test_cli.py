@@ -244,9 +244,10 @@ def test_sigterm_stops_a_run_cleanly(tmp_path):
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 120
-        while not (out / LOCK_NAME).exists() and time.monotonic() < deadline and proc.poll() is None:
+        # The run has started once it holds the lock and has written its record.
+        while not (out / RUN_MARKER).exists() and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.05)
-        assert (out / LOCK_NAME).exists(), "the run never took its lock"
+        assert (out / LOCK_NAME).exists() and (out / RUN_MARKER).exists(), "the run never started"
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=120)
     finally:

@@ -134,8 +134,8 @@ def _run(command: Command, args) -> int:
     try:
         record = {"command": command.name, "argv": sys.argv[1:], "version": version(), "pid": os.getpid(),
                   "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}  # fmt: skip
+        write_json(marker, dict(record, finished=False))  # first: a stopped run still leaves its record
         enable_compilation_cache(args.no_cache)
-        write_json(marker, dict(record, finished=False))
         try:
             code = work(folder.path)
         except UsageError:

@@ -252,13 +252,14 @@ def main(argv=None) -> int:
         if block["successes"] == block["draws"]:
             chosen = path
             break
+    chosen = chosen or path  # none passed: the smallest a tried
     shipped = out / "rise_tuned.json"
-    shipped.write_text((chosen or path).read_text())
+    shipped.write_text(chosen.read_text())
     sets = [  # (label, folder, controller, gains file)
         ("rise Table I", "rise_table1", "rise", str(GAINS / "rise_table1.json")),
         ("rise hand-tuned", "rise_hand_tuned", "rise", str(GAINS / "rise_hand_tuned.json")),
         ("rise Adam", "rise_adam", "rise", str(tunes / "rise_adam" / "gains.json")),
-        (f"rise_tuned.json (Adam, back-off a = {json.loads(shipped.read_text()) and (chosen or path).stem[1:]}, validated on seed 11)",
+        (f"rise_tuned.json (Adam, back-off a = {chosen.stem[1:]}, validated on seed 11)",
          "rise_tuned", "rise", str(shipped)),  # fmt: skip
         ("dob shipped", "dob", "dob", str(GAINS / "dob.json")),
         ("dob_tuned.json (Adam)", "dob_adam", "dob", str(tunes / "dob_adam" / "gains.json")),

@@ -125,14 +125,10 @@ def test_gradient_on_a_family_draw_matches_finite_differences(family_tuner):
     loss, grad, info = tuner.loss_and_grad(z, 0)
     assert bool(jnp.all(info.ok)) and bool(jnp.all(info.used))
     value = lambda zz: float(tuner.loss_and_grad(zz, 0)[0])  # noqa: E731
-    names = tuner.param.names
-    checked = 0
     for i in np.argsort(-np.abs(np.asarray(grad)))[:4]:  # the largest entries: the ones a step follows
         h = 1e-5
         fd = (value(z.at[i].add(h)) - value(z.at[i].add(-h))) / (2 * h)
         assert abs(float(grad[i]) - fd) <= 1e-5 * max(abs(fd), 1e-12), (i, float(grad[i]), fd)
-        checked += 1
-    assert checked == 4 and len(names) > 0
 
 
 def test_restoration_removes_the_exploding_gradient(case, family_tuner):

@@ -201,7 +201,14 @@ class Tuner:
         return _draw_set(self.sampler, self.config.seed, stream, count, p.scenario, p.family, dtype)
 
     def training_draws(self, iteration: int):
-        return self._draws(_training_stream(self.config, iteration), self.config.draws)
+        """iteration's training (Draws, keys, scenario), drawn once: the control-rate
+        restoration and the loss of the same iteration ask for them several times."""
+        key = (self.config.seed, _training_stream(self.config, iteration), self.config.draws)
+        cached = self.__dict__.get("_last_training_draws")
+        if cached is None or cached[0] != key:
+            cached = (key, self._draws(key[1], key[2]))
+            self._last_training_draws = cached
+        return cached[1]
 
     def train_fn(self, iteration: int = 0) -> _LossAtWidth:
         """``fn(z, nominal, draw_params, scenario, disturbances, keys)``: the batch loss at iteration's width."""

@@ -56,6 +56,9 @@ SCALAR_METRICS = tuple(
     f"{v.field}_norm_{v.unit}" for v in VECTOR_METRICS if v.field != "max_abs_position_error"
 ) + ("max_abs_position_error_any_axis_m", "min_thrust_N", "max_thrust_N", "max_saturation_time_s", "tracking_cost")
 
+# Per-draw scalars of a loop with rotors (absent when the actuator is the ideal [T; tau]).
+ROTOR_METRICS = ("rotor_limit_time_s", "peak_rotor_command_N", "max_undelivered_thrust_N", "max_undelivered_torque_Nm")
+
 HEADLINE = "final_rms_com_estimate_error_norm_m"  # the controllable error
 TRUE_ERROR = "final_rms_position_error_norm_m"
 FLOOR = "final_rms_com_offset_norm_m"
@@ -108,7 +111,18 @@ def per_draw(metrics: Metrics, settings: SimSettings) -> dict[str, np.ndarray]:
     out["max_thrust_N"] = np.asarray(m.max_thrust, np.float64)
     out["max_saturation_time_s"] = np.max(np.asarray(m.saturation_time, np.float64), axis=-1)
     out["tracking_cost"] = np.asarray(m.tracking_cost, np.float64)
+    if has_rotors(settings):
+        undelivered = np.asarray(m.max_undelivered_command, np.float64)
+        out["rotor_limit_time_s"] = np.asarray(m.rotor_limit_time, np.float64)
+        out["peak_rotor_command_N"] = np.asarray(m.peak_rotor_command, np.float64)
+        out["max_undelivered_thrust_N"] = undelivered[..., 0]
+        out["max_undelivered_torque_Nm"] = np.max(undelivered[..., 1:], axis=-1)
     return out
+
+
+def has_rotors(settings: SimSettings) -> bool:
+    """The loop allocates to rotors (its metrics then include :data:`ROTOR_METRICS`)."""
+    return settings.realism.rotors is not None
 
 
 def _number(v):
@@ -146,6 +160,13 @@ def rollout_dict(metrics: Metrics, settings: SimSettings) -> dict:
         doc[name] = _number(scalars[name])
     doc["peak_abs_input"] = [_number(x) for x in np.asarray(m.peak_abs_input).ravel()]
     doc["saturation_time_s"] = [_number(x) for x in np.asarray(m.saturation_time).ravel()]
+    if has_rotors(settings):
+        for name in ROTOR_METRICS:
+            doc[name] = _number(scalars[name])
+        doc["rms_undelivered_command"] = [_number(x) for x in np.asarray(m.rms_undelivered_command).ravel()]
+        doc["max_undelivered_command"] = [_number(x) for x in np.asarray(m.max_undelivered_command).ravel()]
+    if not settings.realism.ideal:
+        doc["realism"] = settings.realism.name
     return doc
 
 

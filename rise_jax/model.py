@@ -22,6 +22,7 @@ import numpy as np
 
 from rise_jax.dynamics import zero_pose_mass_diagonal
 from rise_jax.inertia import check_inertia
+from rise_jax.loop.rotors import parse_rotors
 from rise_jax.textfiles import finite_number as _number
 from rise_jax.textfiles import read_toml
 from rise_jax.urdf import model_document as urdf_model_document
@@ -67,6 +68,9 @@ class ArmModel:
     # The tool point (end effector): a point fixed in one link frame ([tool] of a model file).
     tool_link: int = None  # 1..n: link (joint) index; 0: the base (CoM frame); None: the last link
     tool_offset: np.ndarray = None  # (3,) m, in that link's frame; None: its origin
+    # The vehicle's rotors ([rotors] of a model file, rise_jax.loop.rotors.Rotors): used by a
+    # realism profile with rotors; None: a profile's preset stands in.
+    rotors: object = None
 
     @property
     def n_joints(self) -> int:
@@ -100,7 +104,7 @@ def load_model(path) -> tuple[ArmModel, PhysicalParams]:
     return parse_model(read_toml(path, "model"), source=str(path))
 
 
-_TOP_KEYS = {"gravity", "base", "joints", "name", "limits", "tool"}
+_TOP_KEYS = {"gravity", "base", "joints", "name", "limits", "tool", "rotors"}
 _TOOL_KEYS = {"link", "offset"}
 _LIMIT_KEYS = {"thrust_min", "thrust_max", "torque_max", "joint_torque_max"}
 # Documented defaults of [limits]: thrust 0..2x hover (nominal total mass), body torque
@@ -164,6 +168,7 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
         fail("top level", "mass", "total mass must be positive")
     lower, upper = _limits(doc.get("limits", {}), n, gravity * total, lambda f, m: fail("limits", f, m))
     tool_link, tool_offset = _tool(doc.get("tool", {}), n, lambda f, m: fail("tool", f, m))
+    rotors = parse_rotors(doc["rotors"], lambda f, m: fail("rotors", f, m)) if "rotors" in doc else None
     model = ArmModel(
         name=str(doc.get("name", Path(source).stem)),
         gravity=gravity,
@@ -175,6 +180,7 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
         input_upper=upper,
         tool_link=tool_link,
         tool_offset=tool_offset,
+        rotors=rotors,
     )
     params = PhysicalParams(
         base_mass=jnp.asarray(base_mass),

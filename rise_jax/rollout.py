@@ -1,8 +1,11 @@
 """Closed-loop simulation: the true plant under a controller, one ``lax.scan`` over the horizon.
 
-Plant: eq. (1) with the TRUE parameters and the disturbance, integrated by fixed-step RK4
-(step ``dt``). Controller: evaluated once per control period (``control_every`` plant
-steps) with the NOMINAL parameters; zero-order hold in between.
+One control period composes the loop's parts (:mod:`rise_jax.loop`): the observer
+(sensor and estimator) gives the controller its view of the true state; the controller
+(NOMINAL parameters) computes u; the actuator turns u into the plant's input (rotor
+allocation and motor lag, or the ideal [T; tau]); the plant (eq. (1) with the TRUE
+parameters and the disturbance, fixed-step RK4 of ``dt``) advances ``control_every``
+steps with the command held (zero-order hold). Which parts: ``SimSettings.realism``.
 
 A rollout is a pure function ``run(true_params, nominal_params, gains, scenario)``, so
 Monte Carlo vmaps it over parameter draws and the tuner differentiates it w.r.t. gains.
@@ -21,10 +24,13 @@ import jax
 import jax.numpy as jnp
 
 from rise_jax.controllers import ControlSettings, make_controller
-from rise_jax.gains import GAIN_SPECS
 from rise_jax.decoupled import decoupled_form
-from rise_jax.dynamics import plant_accelerations
+from rise_jax.gains import GAIN_SPECS
 from rise_jax.kinematics import system_com, tool_position
+from rise_jax.loop.accumulate import Judge, Metrics, StepSignals, accumulate, finish, initial_sums
+from rise_jax.loop.observer import make_observer
+from rise_jax.loop.plant import make_plant_step
+from rise_jax.loop.realism import IDEAL, Realism
 
 STATUS_NAMES = ("ok", "nan", "attitude-limit", "nonpositive-thrust", "tracking-lost")
 OK, NAN, ATTITUDE_LIMIT, NONPOSITIVE_THRUST, TRACKING_LOST = range(5)
@@ -40,9 +46,12 @@ class SimSettings:
     final_window: float = 5.0  # s, window of the final_rms_* metrics
     record: bool = True  # keep the trajectory (False: metrics only, for large batches)
     control: ControlSettings = field(default_factory=ControlSettings)
-    # Realism guards (off by default, so the paper reproduction is unchanged; the tuner
-    # turns them on): clip the applied input to the model file's [limits], and add
-    # seeded Gaussian noise to the measured q and qd the controller sees.
+    # The vehicle's sensors, estimator and actuators (rise_jax.loop.realism); the default,
+    # the ideal profile, is perfect sensing and the ideal [T; tau] actuator.
+    realism: Realism = IDEAL
+    # Realism guards of the ideal actuator (off by default, so the paper reproduction is
+    # unchanged; the tuner turns them on): clip the applied input to the model file's
+    # [limits], and add seeded Gaussian noise to the measured q and qd the controller sees.
     saturate: bool = False
     noise_q: float = 0.0  # std of the measurement noise on q (m, rad)
     noise_qd: float = 0.0  # std on qd (m/s, rad/s)
@@ -114,45 +123,6 @@ def _replace(settings: ControlSettings, **changes) -> ControlSettings:
     return ControlSettings(**values)
 
 
-class Metrics(NamedTuple):
-    """Per-rollout results (arrays, so they vmap). Errors: actual - desired."""
-
-    status: jnp.ndarray  # () int32, index into STATUS_NAMES
-    failure_step: jnp.ndarray  # () int32, control step of failure, -1 if none
-    rms_position_error: jnp.ndarray  # (3,) m, whole-system CoM vs p_d
-    rms_base_position_error: jnp.ndarray  # (3,) m, base vs p_d
-    rms_attitude_error: jnp.ndarray  # (3,) rad, phi vs phi_d (roll/pitch_d from eq. (9))
-    rms_joint_error: jnp.ndarray  # (n,) rad
-    final_rms_position_error: jnp.ndarray  # (3,) over the final window
-    final_rms_base_position_error: jnp.ndarray  # (3,)
-    final_rms_attitude_error: jnp.ndarray  # (3,)
-    final_rms_joint_error: jnp.ndarray  # (n,)
-    max_abs_position_error: jnp.ndarray  # (3,) m
-    min_thrust: jnp.ndarray  # () N
-    max_thrust: jnp.ndarray  # () N
-    tracking_cost: jnp.ndarray  # () time integral of the squared CoM, attitude and joint errors
-    integrated_squared_error: jnp.ndarray  # (9 + n,) int e^2 dt: CoM (3), base (3), attitude (3), joints (n)
-    integrated_squared_effort: jnp.ndarray  # (4 + n,) int (u - u_hover)^2 dt, u_hover = [m_L_hat g; 0]
-    peak_abs_input: jnp.ndarray  # (4 + n,) max |u| (commanded)
-    saturation_time: jnp.ndarray  # (4 + n,) s spent with the command outside the [limits]
-    # int over the good steps (the failing one included) of the squared excursions past the
-    # safety margins, each normalised to 1 at the failure boundary (s):
-    # [relu(T_m - T) / T_m, relu(|roll| - a_m) / (pi/2 - a_m), relu(|pitch| - a_m) / (pi/2 - a_m)]^2
-    safety_violation: jnp.ndarray  # (3,)
-    completed_fraction: jnp.ndarray  # () fraction of the horizon simulated before a failure (1: none)
-    # The controller tracks its own CoM estimate p_hat_c (nominal parameters, measured q):
-    # p_hat_c - p_d is the error gains can reduce; p_c - p_hat_c is an offset set by the
-    # plant's parameters and the arm's pose that no gain removes.
-    rms_com_estimate_error: jnp.ndarray  # (3,) m, p_hat_c - p_d
-    final_rms_com_estimate_error: jnp.ndarray  # (3,) over the final window
-    final_rms_com_offset: jnp.ndarray  # (3,) m, p_c - p_hat_c over the final window
-    integrated_squared_com_estimate_error: jnp.ndarray  # (3,) int (p_hat_c - p_d)^2 dt
-    # Tool point (the model's [tool]): its true world position against where it would be
-    # with the arm, attitude and CoM on their references (the nominal model's kinematics).
-    rms_ee_error: jnp.ndarray  # (3,) m
-    final_rms_ee_error: jnp.ndarray  # (3,) m over the final window
-
-
 class Trajectory(NamedTuple):
     """Recorded signals, one row per control step (S steps)."""
 
@@ -166,27 +136,15 @@ class Trajectory(NamedTuple):
     com_estimate: jnp.ndarray  # (S, 3) the controller's CoM estimate (nominal model)
     tool: jnp.ndarray  # (S, 3) true world position of the tool point
     tool_desired: jnp.ndarray  # (S, 3) the tool point on the reference (see Metrics.rms_ee_error)
+    q_estimate: jnp.ndarray  # (S, 6 + n) the state the controller was given (the observer's output)
+    qd_estimate: jnp.ndarray  # (S, 6 + n)
+    rotor_thrust: jnp.ndarray  # (S, r) N, actual rotor thrusts at the start of each period (r = 0: ideal actuator)
+    rotor_setpoint: jnp.ndarray  # (S, r) N, the allocated thrust setpoints
 
 
 class RolloutResult(NamedTuple):
     metrics: Metrics
     trajectory: Trajectory | None
-
-
-class _Sums(NamedTuple):
-    effort: jnp.ndarray  # (4 + n,) sum of (u - u_hover)^2
-    peak_input: jnp.ndarray  # (4 + n,)
-    saturated: jnp.ndarray  # (4 + n,) steps outside the limits
-    squares: jnp.ndarray  # (3 + 3 + 3 + n,) position, base, attitude, joints
-    final_squares: jnp.ndarray
-    count: jnp.ndarray
-    final_count: jnp.ndarray
-    max_abs_position: jnp.ndarray  # (3,)
-    min_thrust: jnp.ndarray
-    max_thrust: jnp.ndarray
-    safety: jnp.ndarray  # (3,) sum of the squared normalised margin excursions
-    estimate_squares: jnp.ndarray  # (9,) [p_hat_c - p_d, p_c - p_hat_c, tool - tool_d]^2
-    final_estimate_squares: jnp.ndarray  # (9,)
 
 
 def initial_state(model, params, scenario, t0=0.0):
@@ -209,97 +167,74 @@ def initial_state(model, params, scenario, t0=0.0):
 
 
 def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
-    """Build ``run(true_params, nominal_params, gains, scenario, key=None, sign_eps=None) -> RolloutResult``.
+    """Build ``run(true_params, nominal_params, gains, scenario, key=None, sign_eps=None, realism=None) -> RolloutResult``.
 
-    Not jitted (jit or vmap it at the call site). ``key`` seeds the measurement noise
-    (``settings.noise_q`` / ``noise_qd``); it is ignored when both are 0. ``sign_eps``,
-    when given, is the smooth sign's width in place of ``settings.control.sign_eps``
-    (``control.sign`` must be "smooth"); it may be traced, so a tuner anneals it without
-    recompiling.
+    Not jitted (jit or vmap it at the call site). One control period composes the loop's
+    parts, each a pure function over its own state:
+
+        true state -> observer (sensor, estimator) -> controller -> actuator -> plant (RK4)
+
+    with the metrics accumulated beside them (:mod:`rise_jax.loop.accumulate`). The parts
+    come from ``settings.realism`` (:mod:`rise_jax.loop.realism`); the ideal profile is
+    perfect sensing and the ideal [T; tau] actuator (clipped to the model's [limits] when
+    ``settings.saturate``).
+
+    ``key`` seeds the measurement noise (required when the observer draws noise).
+    ``sign_eps``, when given, is the smooth sign's width in place of
+    ``settings.control.sign_eps`` (``control.sign`` must be "smooth"); it may be traced, so
+    a tuner anneals it without recompiling. ``realism`` is the profile's numbers for this
+    rollout (:class:`rise_jax.loop.realism.RealismParams`, e.g. one draw of
+    :func:`rise_jax.loop.realism.sample_realism`); None: the profile's nominal numbers.
     """
     base_ctrl = make_controller(controller, model, settings.controller_settings)
-    dt, substeps, period = settings.dt, settings.control_every, settings.control_period
+    period = settings.control_period
     n_steps = settings.n_steps
     final_start = settings.duration - settings.final_window
     n = model.n_joints
-    lower, upper = jnp.asarray(model.input_lower), jnp.asarray(model.input_upper)
-    noisy = settings.noise_q > 0 or settings.noise_qd > 0
+    realism = settings.realism
+    observer = make_observer(model, realism, period, settings.noise_q, settings.noise_qd)
+    actuator = realism.actuator(model, clip=settings.saturate)
+    plant_step = make_plant_step(model, settings.dt, settings.control_every)
     chunk = settings.checkpoint_every or n_steps
     n_chunks = -(-n_steps // chunk)  # padded steps beyond n_steps are no-ops
+    rotors = actuator.rotors
 
-    # RK4 as a loop over its stages (and the substeps of one control period): one compiled
-    # copy of the dynamics instead of four, and every stage's state crosses a loop
-    # boundary (compile time of a closed-loop rollout: ~21 s instead of ~34 s; the run time
-    # is unchanged, experiments/profile_step.py).
-    stage_offset = jnp.asarray([0.0, 0.5, 0.5, 1.0])  # c_i of RK4
-    stage_weight = jnp.asarray([1.0, 2.0, 2.0, 1.0]) / 6.0  # b_i
-
-    def plant_step(true_params, q, qd, u, t, disturbance):
-        dtype = q.dtype
-
-        def deriv(x, tau):
-            qq, vv = x[: model.n_dof], x[model.n_dof :]
-            return jnp.concatenate([vv, plant_accelerations(model, true_params, qq, vv, u, disturbance(tau))])
-
-        def stage(j, carry):
-            x, x_next, k_prev = carry
-            i = j % 4
-            start = jnp.where(i == 0, x_next, x)  # a new substep starts from the last result
-            h = stage_offset.astype(dtype)[i] * dt
-            tau = t + (j // 4).astype(dtype) * dt + h
-            k = deriv(start + h * k_prev, tau)  # h = 0 at i = 0
-            x_next = jnp.where(i == 0, start, x_next) + stage_weight.astype(dtype)[i] * dt * k
-            return start, x_next, k
-
-        x0 = jnp.concatenate([q, qd])
-        _, x, _ = jax.lax.fori_loop(0, 4 * substeps, stage, (x0, x0, jnp.zeros_like(x0)))
-        return x[: model.n_dof], x[model.n_dof :]
-
-    def run(true_params, nominal_params, gains, scenario, key=None, sign_eps=None):
+    def run(true_params, nominal_params, gains, scenario, key=None, sign_eps=None, realism_params=None):
         check_inputs(model, controller, gains, scenario)
         ctrl = base_ctrl.with_sign_eps(sign_eps)
         dtype = true_params.base_mass.dtype
-        if noisy and key is None:
+        if observer.needs_key and key is None:
             raise ValueError("measurement noise is on: pass a jax.random key to the rollout")
+        rparams = realism_params if realism_params is not None else realism.default_params(model, dtype)
         q0, qd0 = initial_state(model, true_params, scenario)
         cstate0 = ctrl.init(gains, nominal_params, jnp.zeros((), dtype), q0, qd0, scenario.reference)
         hover = jnp.zeros(model.n_inputs, dtype).at[0].set(nominal_params.total_mass * model.gravity)
-        thrust_margin = settings.thrust_margin * hover[0]
-        n_err = 9 + n
-        sums0 = _Sums(
-            effort=jnp.zeros(model.n_inputs, dtype),
-            peak_input=jnp.zeros(model.n_inputs, dtype),
-            saturated=jnp.zeros(model.n_inputs, dtype),
-            squares=jnp.zeros(n_err, dtype),
-            final_squares=jnp.zeros(n_err, dtype),
-            count=jnp.zeros((), dtype),
-            final_count=jnp.zeros((), dtype),
-            max_abs_position=jnp.zeros(3, dtype),
-            min_thrust=jnp.full((), jnp.inf, dtype),
-            max_thrust=jnp.full((), -jnp.inf, dtype),
-            safety=jnp.zeros(3, dtype),
-            estimate_squares=jnp.zeros(9, dtype),
-            final_estimate_squares=jnp.zeros(9, dtype),
-        )
+        judge = Judge(
+            lower=jnp.asarray(model.input_lower), upper=jnp.asarray(model.input_upper), hover=hover,
+            thrust_margin=settings.thrust_margin * hover[0], tilt_margin=settings.tilt_margin,
+            rotor_min=jnp.asarray(rotors.thrust_min if rotors else [], dtype),
+            rotor_max=jnp.asarray(rotors.thrust_max if rotors else [], dtype),
+        )  # fmt: skip
+        # The vehicle starts in steady flight: its actuators at the hover command's setpoints.
+        astate0 = actuator.init(rparams.actuator, actuator.setpoint(rparams.actuator, hover))
+        ostate0 = observer.init(rparams, q0, qd0)
         bound = settings.max_position_error
-        carry0 = (q0, qd0, cstate0, jnp.int32(OK), jnp.int32(-1), sums0)
-
-        def measure(q, qd, k):
-            if not noisy:
-                return q, qd
-            kq, kqd = jax.random.split(jax.random.fold_in(key, k))
-            return (
-                q + settings.noise_q * jax.random.normal(kq, q.shape, dtype),
-                qd + settings.noise_qd * jax.random.normal(kqd, qd.shape, dtype),
-            )
+        carry0 = (q0, qd0, cstate0, ostate0, astate0, jnp.int32(OK), jnp.int32(-1),
+                  initial_sums(n, actuator.n_rotors, dtype))  # fmt: skip
 
         def body(carry, k):
-            q, qd, cstate, status, fail_step, sums = carry
+            q, qd, cstate, ostate, astate, status, fail_step, sums = carry
             t = k.astype(dtype) * period
-            q_meas, qd_meas = measure(q, qd, k)
-            u, cstate_next, log = ctrl.step(gains, nominal_params, cstate, t, q_meas, qd_meas, scenario.reference)
-            u_applied = jnp.clip(u, lower, upper) if settings.saturate else u
-            q_next, qd_next = plant_step(true_params, q, qd, u_applied, t, scenario.disturbance)
+            q_seen, qd_seen, ostate_next = observer.step(rparams, ostate, q, qd, k, key)
+            u, cstate_next, log = ctrl.step(gains, nominal_params, cstate, t, q_seen, qd_seen, scenario.reference)
+            setpoint = actuator.setpoint(rparams.actuator, u)
+            if actuator.ideal:
+                u_applied = jnp.concatenate([setpoint.delivered, setpoint.joint_torque])
+                stage_input = lambda s, qq, vv: (u_applied, None)  # noqa: E731
+            else:
+                stage_input = lambda s, qq, vv: actuator.plant_input(rparams.actuator, astate, setpoint, s, qq, vv)  # noqa: E731
+            q_next, qd_next = plant_step(true_params, q, qd, stage_input, t, scenario.disturbance)
+            astate_next = actuator.advance(rparams.actuator, astate, setpoint, period)
 
             # Errors at this step (state before integration, the input computed from it).
             com = system_com(model, true_params, q)
@@ -307,7 +242,6 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             err = jnp.concatenate(
                 [com - com_d, q[:3] - com_d, q[3:6] - log.q_f_desired[1:4], q[6:] - log.q_f_desired[4:]]
             )
-
             com_hat = log.com_estimate
             tool, tool_d = _tool_points(model, true_params, nominal_params, q, com_d, log.q_f_desired)
             err_hat = jnp.concatenate([com_hat - com_d, com - com_hat, tool - tool_d])
@@ -319,45 +253,20 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
                 new_status = jnp.where((new_status == OK) & lost, TRACKING_LOST, new_status).astype(jnp.int32)
             failing = ok & (new_status != OK)
             live = ok & ~failing
-            weight = live.astype(dtype)
-            in_final = weight * (t >= final_start - 0.5 * period).astype(dtype)
-            outside = ((u < lower) | (u > upper)).astype(dtype)
-            # The failing step counts too: its state q is still good and its command (or the
-            # state it leads to) is what the margins warn about. where(), not a product,
-            # so a NaN of a dead step cannot leak into the sum.
-            excursion = _margin_excursion(u[0], q[3:5], thrust_margin, settings.tilt_margin)
-            safety = jnp.where(ok & jnp.all(jnp.isfinite(excursion)), sums.safety + excursion**2, sums.safety)
-            commanded = ok & jnp.isfinite(u[0])
-            final = in_final > 0
-            # where(), not a product with the 0/1 weights: a NaN of a dead step must not leak.
-            add = lambda total, x, on=live: jnp.where(on, total + x, total)  # noqa: E731
-            sums = _Sums(
-                effort=add(sums.effort, (u - hover) ** 2),
-                peak_input=jnp.where(live, jnp.maximum(sums.peak_input, jnp.abs(u)), sums.peak_input),
-                saturated=add(sums.saturated, outside),
-                squares=add(sums.squares, err**2),
-                final_squares=add(sums.final_squares, err**2, final),
-                count=sums.count + weight,
-                final_count=sums.final_count + in_final,
-                max_abs_position=jnp.where(
-                    live, jnp.maximum(sums.max_abs_position, jnp.abs(err[:3])), sums.max_abs_position
-                ),
-                # The failing step's command counts: a non-positive thrust is the failure.
-                min_thrust=jnp.where(commanded, jnp.minimum(sums.min_thrust, u[0]), sums.min_thrust),
-                max_thrust=jnp.where(commanded, jnp.maximum(sums.max_thrust, u[0]), sums.max_thrust),
-                safety=safety,
-                estimate_squares=add(sums.estimate_squares, err_hat**2),
-                final_estimate_squares=add(sums.final_estimate_squares, err_hat**2, final),
-            )
+            final = live & (t >= final_start - 0.5 * period)
+            undelivered = u[:4] - setpoint.delivered if rotors else jnp.zeros(4, dtype)
+            signals = StepSignals(u, err, err_hat, q[3:5], setpoint.rotor_thrust, undelivered)
+            sums = accumulate(sums, signals, judge, ok, live, final)
             keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(live, a, b), new, old)  # noqa: E731
             q_out, qd_out = keep(q_next, q), keep(qd_next, qd)
-            cstate_out = keep(cstate_next, cstate)
+            cstate_out, ostate_out, astate_out = keep(cstate_next, cstate), keep(ostate_next, ostate), keep(astate_next, astate)
             status = jnp.where(failing, new_status, status)
             fail_step = jnp.where(failing, k, fail_step)
             record = None
             if settings.record:
-                record = Trajectory(t, q, qd, u, com, com_d, log.q_f_desired, log.com_estimate, tool, tool_d)
-            return (q_out, qd_out, cstate_out, status, fail_step, sums), record
+                record = Trajectory(t, q, qd, u, com, com_d, log.q_f_desired, log.com_estimate, tool, tool_d,
+                                    q_seen, qd_seen, astate.rotor_thrust, setpoint.rotor_thrust)  # fmt: skip
+            return (q_out, qd_out, cstate_out, ostate_out, astate_out, status, fail_step, sums), record
 
         if settings.remat_step:
             body = jax.checkpoint(body)
@@ -373,17 +282,10 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             final_carry, trajectory = jax.lax.scan(chunk_body, carry0, steps)
             if trajectory is not None:
                 trajectory = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:])[:n_steps], trajectory)
-        (_, _, _, status, fail_step, sums) = final_carry
-        return RolloutResult(_metrics(sums, status, fail_step, n, period, n_steps), trajectory)
+        status, fail_step, sums = final_carry[-3:]
+        return RolloutResult(finish(sums, status, fail_step, n, period, n_steps), trajectory)
 
     return run
-
-
-def _margin_excursion(thrust, roll_pitch, thrust_margin, tilt_margin):
-    """(3,) excursions past the safety margins, 0 inside them and 1 at the failure boundary."""
-    low_thrust = jax.nn.relu(thrust_margin - thrust) / thrust_margin
-    tilt = jax.nn.relu(jnp.abs(roll_pitch) - tilt_margin) / (jnp.pi / 2 - tilt_margin)
-    return jnp.concatenate([low_thrust[None], tilt])
 
 
 def check_inputs(model, controller: str, gains: dict, scenario) -> None:
@@ -428,38 +330,6 @@ def _failure_code(q, qd, u):
     return jnp.where(
         ~finite, NAN, jnp.where(u[0] <= 0, NONPOSITIVE_THRUST, jnp.where(tilted, ATTITUDE_LIMIT, OK))
     ).astype(jnp.int32)
-
-
-def _metrics(sums: _Sums, status, fail_step, n, period, n_steps) -> Metrics:
-    rms = jnp.sqrt(sums.squares / jnp.maximum(sums.count, 1.0))
-    final = jnp.sqrt(sums.final_squares / jnp.maximum(sums.final_count, 1.0))
-    estimate = jnp.sqrt(sums.estimate_squares / jnp.maximum(sums.count, 1.0))
-    final_estimate = jnp.sqrt(sums.final_estimate_squares / jnp.maximum(sums.final_count, 1.0))
-    parts = lambda v: (v[:3], v[3:6], v[6:9], v[9 : 9 + n])  # noqa: E731
-    cost = period * (jnp.sum(sums.squares[:3]) + jnp.sum(sums.squares[6:]))
-    return Metrics(
-        status,
-        fail_step,
-        *parts(rms),
-        *parts(final),
-        sums.max_abs_position,
-        # No finite command at all (NaN at step 0): NaN, not +-inf.
-        jnp.where(jnp.isfinite(sums.min_thrust), sums.min_thrust, jnp.nan),
-        jnp.where(jnp.isfinite(sums.max_thrust), sums.max_thrust, jnp.nan),
-        cost,
-        period * sums.squares,
-        period * sums.effort,
-        sums.peak_input,
-        period * sums.saturated,
-        period * sums.safety,
-        sums.count / n_steps,
-        estimate[:3],
-        final_estimate[:3],
-        final_estimate[3:6],
-        period * sums.estimate_squares[:3],
-        estimate[6:9],
-        final_estimate[6:9],
-    )
 
 
 def status_name(code) -> str:

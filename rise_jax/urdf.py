@@ -31,6 +31,9 @@ mapping:
   a model file: ``gravity`` and a ``[limits]`` table (thrust_min, thrust_max, torque_max,
   joint_torque_max); absent keys take the model-file defaults (gravity 9.81 m/s^2). A
   ``joint_torque_max`` there replaces the URDF efforts.
+* **Rotors.** The companion may have a model file's ``[rotors]`` table
+  (:mod:`rise_jax.loop.rotors`); explicit rotor positions there are in the root link's
+  frame and are moved to the base CoM frame.
 * **Tool point.** The companion's ``[tool]`` table names it: ``link = "name"`` (any link,
   also one merged into its parent) and ``offset = [x, y, z]`` (m, in that link's frame,
   default 0). Without it, the tool point is the origin of the one link named ``tool``,
@@ -59,7 +62,7 @@ from rise_jax.textfiles import finite_number, read_toml
 COMPANION_SUFFIX = ".limits.toml"
 TOOL_LINK_NAMES = ("tool", "tool0", "tcp", "ee", "ee_link", "end_effector", "end_effector_link")
 _MOVING = ("revolute", "continuous")
-_COMPANION_KEYS = {"gravity", "limits", "tool"}
+_COMPANION_KEYS = {"gravity", "limits", "tool", "rotors"}
 _TOOL_KEYS = {"link", "offset"}
 _INERTIA_ATTRIBUTES = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
 
@@ -134,6 +137,8 @@ def model_document(path, default_joint_torque_max: float) -> tuple[dict, str]:
         limits = {**limits, "joint_torque_max": [e if e > 0 else float(default_joint_torque_max) for e in efforts]}
     document["limits"] = limits
 
+    if "rotors" in extra:
+        document["rotors"] = _rotors_about_com(extra["rotors"], base_com)
     tool = extra.get("tool")
     if tool:
         tool_link, tool_offset = tool["link"], tool["offset"]
@@ -146,6 +151,22 @@ def model_document(path, default_joint_torque_max: float) -> tuple[dict, str]:
     document["tool"] = {"link": index, "offset": (offset - base_com if index == 0 else offset).tolist()}
     source = f"{path} (with {companion.name})" if companion.is_file() else str(path)
     return document, source
+
+
+def _rotors_about_com(table, base_com):
+    """The companion's [rotors] with explicit rotor positions moved from the root link's
+    frame to the base CoM frame of a model file (``parse_model`` checks the rest)."""
+    if not isinstance(table, dict) or not isinstance(table.get("rotor"), list):
+        return table
+    moved = []
+    for entry in table["rotor"]:
+        position = entry.get("position") if isinstance(entry, dict) else None
+        if isinstance(position, list) and len(position) == 3 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in position
+        ):
+            entry = {**entry, "position": (np.asarray(position, np.float64) - base_com).tolist()}
+        moved.append(entry)
+    return {**table, "rotor": moved}
 
 
 def rpy_from_matrix(rotation) -> np.ndarray:

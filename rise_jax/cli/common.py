@@ -19,6 +19,7 @@ import jax
 
 from rise_jax.controllers import ControlSettings
 from rise_jax.gains import theorem2_violations
+from rise_jax.loop.realism import load_realism
 from rise_jax.problem import check_settings_horizon, resolve_gains
 from rise_jax.problem import load_problem as resolve_problem
 from rise_jax.rollout import SimSettings
@@ -161,6 +162,10 @@ def add_rollout_flags(p: argparse.ArgumentParser) -> None:
         "--max-position-error", type=positive_or_inf, default=2.0,
         help="m: a CoM error norm above this ends the rollout with status tracking-lost (inf: no bound)",
     )  # fmt: skip
+    p.add_argument(
+        "--realism", default="ideal",
+        help="the vehicle's sensors, estimator and actuators: ideal, lab, harsh, or a realism profile TOML file",
+    )  # fmt: skip
 
 
 def add_saturation_flag(p: argparse.ArgumentParser) -> None:
@@ -245,6 +250,7 @@ def rollout_settings(args, duration: float, **overrides):
             control=control,
             max_position_error=args.max_position_error,
             saturate=getattr(args, "saturate", False),
+            realism=load_realism(args.realism),
         )
         settings = replace(settings, **overrides)
         check_settings_horizon(settings)

@@ -42,6 +42,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from rise_jax.devices import AXIS, draw_mesh
+from rise_jax.loop.realism import realism_for_key
 from rise_jax.references import Scenario
 from rise_jax.rollout import OK, Metrics, SimSettings, make_rollout
 from rise_jax.uncertainty import Draw, UncertaintySpec, make_sampler
@@ -75,7 +76,8 @@ class BatchRollout:
 
         def one(draw: Draw, nominal, gains, reference) -> Metrics:
             scenario = Scenario(reference, draw.disturbance)
-            return rollout(draw.params, nominal, gains, scenario, key=draw.noise_key).metrics
+            vehicle = realism_for_key(settings.realism, model, draw.params.base_mass.dtype, draw.noise_key)
+            return rollout(draw.params, nominal, gains, scenario, key=draw.noise_key, realism_params=vehicle).metrics
 
         self.split = NamedSharding(self.mesh, PartitionSpec(AXIS))
         self.replicated = NamedSharding(self.mesh, PartitionSpec())

@@ -88,3 +88,32 @@ def plot_tool_path(trajectories: dict, path, title: str = "") -> Path:
     side.legend(fontsize=7)
     fig.suptitle(title or "tool point (the model's [tool])")
     return write_figure(path, fig, dpi=DPI)
+
+
+def plot_rotors(trajectory, rotors, path, title: str = "") -> Path:
+    """Each rotor's thrust setpoint (the allocation) and actual thrust (after the motor
+    lag) against time, with the rotor's thrust limits dashed; one panel per rotor."""
+    from matplotlib.figure import Figure
+
+    t = np.asarray(trajectory.t)
+    setpoint, thrust = np.asarray(trajectory.rotor_setpoint), np.asarray(trajectory.rotor_thrust)
+    count = setpoint.shape[1]
+    columns = 2 if count > 3 else 1
+    rows = -(-count // columns)
+    fig = Figure(figsize=(4.6 * columns, 0.8 + 1.6 * rows), layout="tight")
+    axes = fig.subplots(rows, columns, sharex=True, squeeze=False).ravel()
+    for i in range(count):
+        ax = axes[i]
+        ax.plot(t, setpoint[:, i], lw=0.8, label="setpoint")
+        ax.plot(t, thrust[:, i], lw=0.8, label="thrust")
+        for limit in (rotors.thrust_min[i], rotors.thrust_max[i]):
+            ax.axhline(limit, ls="--", color="k", lw=0.7)
+        ax.set_ylabel(f"rotor {i + 1} [N]")
+    for ax in axes[count:]:
+        ax.set_visible(False)
+    for ax in axes[max(count - columns, 0) : count]:
+        ax.set_xlabel("t [s]")
+        ax.tick_params(labelbottom=True)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title or "rotor thrusts against their limits (dashed)")
+    return write_figure(path, fig, dpi=DPI)

@@ -217,7 +217,7 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
         )  # fmt: skip
         # The vehicle starts in steady flight: its actuators at the hover command's setpoints.
         astate0 = actuator.init(rparams.actuator, actuator.setpoint(rparams.actuator, hover))
-        ostate0 = observer.init(rparams, q0, qd0)
+        ostate0 = observer.init(rparams, nominal_params, q0, qd0)
         bound = settings.max_position_error
         carry0 = (q0, qd0, cstate0, ostate0, astate0, jnp.int32(OK), jnp.int32(-1),
                   initial_sums(n, actuator.n_rotors, dtype))  # fmt: skip
@@ -225,7 +225,7 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
         def body(carry, k):
             q, qd, cstate, ostate, astate, status, fail_step, sums = carry
             t = k.astype(dtype) * period
-            q_seen, qd_seen, ostate_next = observer.step(rparams, ostate, q, qd, k, key)
+            q_seen, qd_seen, ostate_next = observer.step(rparams, nominal_params, ostate, q, qd, k, key)
             u, cstate_next, log = ctrl.step(gains, nominal_params, cstate, t, q_seen, qd_seen, scenario.reference)
             setpoint = actuator.setpoint(rparams.actuator, u)
             if actuator.ideal:

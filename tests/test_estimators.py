@@ -89,9 +89,10 @@ def test_missing_channels_are_reported(model):
 @pytest.mark.parametrize("velocity_sigma", [None, 0.02])
 def test_kalman_covariance_is_the_riccati_steady_state(model, velocity_sigma):
     q_a, sigma = 3.0, 1e-3
-    _, posterior, _ = cv_steady_state(PERIOD, q_a, sigma**2, None if velocity_sigma is None else velocity_sigma**2)
-    prior_jnp = cv_steady_prior(PERIOD, q_a, jnp.array([[sigma**-2, 0.0 if velocity_sigma is None else velocity_sigma**-2]]))
-    prior = cv_steady_state(PERIOD, q_a, sigma**2, None if velocity_sigma is None else velocity_sigma**2)[0]
+    velocity_variance = None if velocity_sigma is None else velocity_sigma**2
+    prior, posterior, _ = cv_steady_state(PERIOD, q_a, sigma**2, velocity_variance)
+    inverse_variances = jnp.array([[sigma**-2, 1.0 / velocity_variance if velocity_sigma else 0.0]])
+    prior_jnp = cv_steady_prior(PERIOD, q_a, inverse_variances)
     np.testing.assert_allclose(prior_jnp[0], prior, rtol=1e-9)
     channels = ("position", "attitude", "body_rate", "joint") + (("velocity",) if velocity_sigma else ())
     sparams = sensor_params(position=dict(noise=sigma), velocity=dict(noise=velocity_sigma or 0.0))
@@ -102,8 +103,10 @@ def test_kalman_covariance_is_the_riccati_steady_state(model, velocity_sigma):
     expected = np.array([posterior[0, 0], posterior[0, 1], posterior[1, 1]])
     np.testing.assert_allclose(P0, np.tile(expected, (3, 1)), rtol=1e-9)
     qs, qds = linear_truth(q0, qd0, 300)
-    _, _, P = jax.jit(make_loop(model, SensorConfig(channels=channels), KALMAN))(sparams, eparams, qs, qds, jax.random.key(0))
-    np.testing.assert_allclose(P[-1, :3], np.tile(expected, (3, 1)), rtol=1e-9)  # and stays there
+    run = jax.jit(make_loop(model, SensorConfig(channels=channels), KALMAN))
+    _, _, P = run(sparams, eparams, qs, qds, jax.random.key(0))
+    # and returns there after the extra update of the t = 0 samples
+    np.testing.assert_allclose(P[-1, :3], np.tile(expected, (3, 1)), rtol=1e-7)
 
 
 def errors_over_keys(model, run, sparams, eparams, q0, qd0, steps, burn_in, keys=8):
@@ -134,9 +137,8 @@ def test_gyro_and_joint_rate_driven_filters_match_their_one_dimensional_steady_s
     """Yaw turning at constant rate, level: Q = I, so the gyro's noise is exactly the filter's
     process noise and the analytic posterior is also its error variance."""
     sig_angle, sig_rate = 2e-4, 0.1
-    sparams = sensor_params(
-        attitude=dict(noise=sig_angle), body_rate=dict(noise=sig_rate), joint=dict(noise=sig_angle), joint_rate=dict(noise=sig_rate)
-    )
+    angle, rate = dict(noise=sig_angle), dict(noise=sig_rate)
+    sparams = sensor_params(attitude=angle, body_rate=rate, joint=angle, joint_rate=rate)
     run = make_loop(model, SensorConfig(), KALMAN)
     q0, qd0 = state(model)
     q0, qd0 = q0.at[3:5].set(0.0), qd0.at[3:5].set(0.0)
@@ -155,12 +157,15 @@ def test_kalman_converges_from_a_wrong_velocity_and_compensates_latency(model):
     q0, qd0 = state(model)
     qs, qds = linear_truth(q0, qd0, 1500)
     wrong = qd0.at[:3].add(jnp.array([0.5, -0.5, 0.3]))
-    q_hat, qd_hat, _ = run(sparams, estimator_params(), qs, qds, jax.random.key(5), qd0_hat=wrong)
+    q_hat, qd_hat, P = run(sparams, estimator_params(), qs, qds, jax.random.key(5), qd0_hat=wrong)
     assert float(jnp.max(jnp.abs(qd_hat[0, :3] - qds[0, :3]))) > 0.2
     late = slice(1000, None)  # after 1 s
     velocity_error = np.sqrt(np.mean(np.asarray(qd_hat[late, :3] - qds[late, :3]) ** 2))
-    differentiated = np.sqrt(2) * sigma * 120.0  # noise of differencing successive samples
-    assert velocity_error < 0.05 * differentiated
+    assert velocity_error < 0.1 * 0.5  # a tenth of the initial error
+    # Below the filter's own velocity std (which assumes the modelled random acceleration)
+    # and half the noise of differencing successive samples.
+    assert velocity_error < np.sqrt(np.mean(np.asarray(P[late, :3, 2])))
+    assert velocity_error < 0.5 * np.sqrt(2) * sigma * 120.0
     # A 5-period-old sample uncompensated would lag by v L h (up to 5 mm here).
     lag = float(jnp.max(jnp.abs(qd0[:3]))) * latency * PERIOD
     bias = np.abs(np.mean(np.asarray(q_hat[late, :3] - qs[late, :3]), axis=0))
@@ -171,7 +176,9 @@ def test_kalman_converges_from_a_wrong_velocity_and_compensates_latency(model):
 def test_jit_vmap_and_gradients_through_sensor_and_estimator(model):
     config = SensorConfig(max_latency=2)
     run = make_loop(model, config, KALMAN)
-    sparams = sensor_params(position=dict(noise=1e-3, rate=250.0, latency=2), body_rate=dict(noise=1e-2), joint=dict(noise=1e-3))
+    sparams = sensor_params(
+        position=dict(noise=1e-3, rate=250.0, latency=2), body_rate=dict(noise=1e-2), joint=dict(noise=1e-3)
+    )
     eparams = estimator_params(rate_cutoff=40.0)
     q0, qd0 = state(model)
     qs, qds = linear_truth(q0, qd0, 50)
@@ -180,25 +187,21 @@ def test_jit_vmap_and_gradients_through_sensor_and_estimator(model):
     assert q_hat.shape == (4, 50, model.n_dof) and np.all(np.isfinite(q_hat)) and np.all(np.isfinite(qd_hat))
     assert len(set(np.asarray(q_hat[:, -1, 0]).tolist())) == 4
 
-    def error(noise):
-        p = sparams._replace(position=sparams.position._replace(noise=noise))
-        q_hat, qd_hat, _ = run(p, eparams, qs, qds, keys[0])
-        return jnp.sum((q_hat - qs) ** 2) + 1e-3 * jnp.sum((qd_hat - qds) ** 2)
-
-    grad = jax.jit(jax.grad(error))(jnp.float64(1e-3))
-    assert np.isfinite(float(grad)) and float(grad) != 0.0
-
-    # Noise-free: the estimate is a smooth function of the truth's velocity.
-    clean = sensor_params(position=dict(rate=250.0, latency=2), attitude=dict(rate=100.0))
+    # Through noise (fixed draws, so the estimate is a smooth function of both) and the
+    # truth: reverse mode against central differences.
     weights = jnp.linspace(0.5, 1.5, model.n_dof)
 
-    def loss(velocity):
+    def loss(velocity, noise):
+        p = sparams._replace(position=sparams.position._replace(noise=noise))
         qs, qds = linear_truth(q0, velocity, 50)
-        q_hat, qd_hat, _ = run(clean, eparams, qs, qds, keys[0])
+        q_hat, qd_hat, _ = run(p, eparams, qs, qds, keys[0])
         return jnp.sum(jnp.sin(q_hat) @ weights) + jnp.sum((qd_hat @ weights) ** 2)
 
-    grad = np.asarray(jax.jit(jax.grad(loss))(qd0))
-    loss_jit, eps = jax.jit(loss), 1e-6
-    basis = np.eye(model.n_dof)
-    fd = np.array([(loss_jit(qd0 + eps * e) - loss_jit(qd0 - eps * e)) / (2 * eps) for e in basis])
-    np.testing.assert_allclose(grad, fd, rtol=1e-6, atol=1e-8)
+    noise = jnp.float64(1e-3)
+    grad_v, grad_noise = jax.jit(jax.grad(loss, argnums=(0, 1)))(qd0, noise)
+    eps = 1e-6
+    steps = jnp.concatenate([jnp.eye(model.n_dof + 1), -jnp.eye(model.n_dof + 1)]) * eps
+    values = jax.jit(jax.vmap(lambda d: loss(qd0 + d[:-1], noise + d[-1])))(steps)
+    fd = np.asarray(values[: model.n_dof + 1] - values[model.n_dof + 1 :]) / (2 * eps)
+    assert np.all(np.isfinite(grad_v)) and np.isfinite(float(grad_noise)) and float(grad_noise) != 0.0
+    np.testing.assert_allclose(np.append(grad_v, grad_noise), fd, rtol=1e-6, atol=1e-8)

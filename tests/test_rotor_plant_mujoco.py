@@ -65,7 +65,7 @@ def tilted_hex():
     angle = np.deg2rad(180.0 / r + 360.0 * np.arange(r) / r)
     radial = np.stack([np.cos(angle), np.sin(angle), np.zeros(r)], axis=1)
     tilt = np.deg2rad(6.0) * np.where(np.arange(r) % 2 == 0, 1.0, -1.0)
-    # Rotate +z about the radial direction by the tilt: a = cos(t) z - sin(t) (radial x z).
+    # +z turned about the radial direction by -t: a = cos(t) z - sin(t) (radial x z).
     tangential = np.cross(radial, [0.0, 0.0, 1.0])
     axis = np.cos(tilt)[:, None] * np.array([0.0, 0.0, 1.0]) - np.sin(tilt)[:, None] * tangential
     position = base.position + np.array([0.0, 0.0, 0.03])
@@ -86,6 +86,8 @@ def setup(case):
 
 def rotor_mjcf(model, params, rotors, dt=DT) -> str:
     """to_mjcf's document plus the rotors (site actuators) and the joint motors."""
+    # A MuJoCo filter has one time constant: the motor lag must be symmetric.
+    assert np.array_equal(rotors.time_constant_up, rotors.time_constant_down)
     root = ET.fromstring(mjcf.to_mjcf(model, params))
     option = root.find("option")
     option.set("timestep", repr(float(dt)))
@@ -115,7 +117,8 @@ def rotor_mjcf(model, params, rotors, dt=DT) -> str:
 
 
 def mujoco_rollout(model, params, rotors, q0, thrust0, commands, torques, substeps):
-    """MuJoCo's (q, thrust) after each control period; ZYX Euler angles from its quaternion."""
+    """MuJoCo's (q, R, thrusts) after each control period, stacked; q's attitude as our
+    ZYX Euler angles of its quaternion, R the rotation matrix."""
     m = mujoco.MjModel.from_xml_string(rotor_mjcf(model, params, rotors))
     assert m.nu == rotors.count + model.n_joints and m.na == rotors.count
     assert np.all(m.actuator_dyntype[: rotors.count] == mujoco.mjtDyn.mjDYN_FILTER)
@@ -141,7 +144,9 @@ def mujoco_rollout(model, params, rotors, q0, thrust0, commands, torques, subste
 
 def euler_zyx(R):
     """(roll, pitch, yaw) with R = Rz(yaw) Ry(pitch) Rx(roll), away from pitch = +-pi/2."""
-    return np.array([np.arctan2(R[2, 1], R[2, 2]), -np.arcsin(np.clip(R[2, 0], -1.0, 1.0)), np.arctan2(R[1, 0], R[0, 0])])
+    roll = np.arctan2(R[2, 1], R[2, 2])
+    pitch = -np.arcsin(np.clip(R[2, 0], -1.0, 1.0))
+    return np.array([roll, pitch, np.arctan2(R[1, 0], R[0, 0])])
 
 
 # --- ours -----------------------------------------------------------------------------------
@@ -228,16 +233,17 @@ def differences(ours, ref):
     }
 
 
-def run_case(case, substeps, tau_ours=TAU):
+def run_case(case, substeps, tau_ours=TAU, our_rotors=None):
+    """(max differences, MuJoCo's poses) of a case; ``tau_ours``, ``our_rotors``: our side only."""
     model, params, rotors = setup(case)
     q0, thrust0, commands, torques = scenario(model, params, rotors, substeps)
     ref = mujoco_rollout(model, params, rotors, q0, thrust0, commands, torques, substeps)
-    actuator_params = ActuatorParams(jnp.full(rotors.count, tau_ours), jnp.full(rotors.count, tau_ours), jnp.zeros(()))
-    fn = our_rollout(model, rotors, substeps)
-    ours = tuple(np.asarray(x) for x in fn(params, actuator_params, jnp.asarray(q0), jnp.asarray(thrust0),
-                                           jnp.asarray(commands), jnp.asarray(torques)))  # fmt: skip
-    poses, rotations, thrusts = ref
-    return differences(ours, (poses, rotations, thrusts)), poses
+    r = rotors.count
+    actuator_params = ActuatorParams(jnp.full(r, tau_ours), jnp.full(r, tau_ours), jnp.zeros(()))
+    fn = our_rollout(model, rotors if our_rotors is None else our_rotors, substeps)
+    inputs = (jnp.asarray(x) for x in (q0, thrust0, commands, torques))
+    ours = tuple(np.asarray(x) for x in fn(params, actuator_params, *inputs))
+    return differences(ours, ref), ref[0]
 
 
 def _report(diff):
@@ -273,23 +279,18 @@ def test_rotor_comparison_can_fail():
 
 def test_rotor_yaw_sign_mismatch_is_caught():
     """One rotor's spin flipped on our side alone: the yaw drifts far beyond the tolerance."""
-    model, params, rotors = setup(("no_arm", "quad_x"))
+    _, _, rotors = setup(("no_arm", "quad_x"))
     sign = rotors.yaw_sign.copy()
     sign[0] = -sign[0]
     flipped = make_rotors(rotors.position, rotors.axis, sign, rotors.yaw_coefficient, rotors.thrust_min,
                           rotors.thrust_max, TAU, TAU)  # fmt: skip
-    q0, thrust0, commands, torques = scenario(model, params, rotors, 1)
-    ref = mujoco_rollout(model, params, rotors, q0, thrust0, commands, torques, 1)
-    fn = our_rollout(model, flipped, 1)
-    actuator_params = ActuatorParams(jnp.full(4, TAU), jnp.full(4, TAU), jnp.zeros(()))
-    ours = tuple(np.asarray(x) for x in fn(params, actuator_params, jnp.asarray(q0), jnp.asarray(thrust0),
-                                           jnp.asarray(commands), jnp.asarray(torques)))  # fmt: skip
-    diff = differences(ours, ref)
+    diff, _ = run_case(("no_arm", "quad_x"), 1, our_rotors=flipped)
     assert diff["euler"] > 1e3 * POSE_TOL, _report(diff)
     assert diff["thrust"] <= THRUST_TOL, _report(diff)  # the thrusts themselves still agree
 
 
 def test_euler_helper_inverts_our_matrix():
+    """euler_zyx, used on MuJoCo's attitude, is the inverse of our euler_zyx_matrix."""
     rng = np.random.default_rng(0)
     for _ in range(20):
         phi = np.concatenate([rng.uniform(-1.3, 1.3, 2), rng.uniform(-np.pi, np.pi, 1)])

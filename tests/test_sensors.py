@@ -127,7 +127,7 @@ def test_quantized_values_are_multiples_of_the_step_with_straight_through_gradie
         out, _ = sensor.step(params, state, q, jnp.zeros_like(q), jnp.int32(3), jax.random.key(1))
         return out.position[0] + out.joint[1]
 
-    grad = jax.grad(measured)(jnp.asarray(qs[17]))
+    grad = jax.jit(jax.grad(measured))(jnp.asarray(qs[17]))
     np.testing.assert_array_equal(np.asarray(grad), np.eye(model.n_dof)[0] + np.eye(model.n_dof)[7])
     np.testing.assert_array_equal(np.asarray(jax.grad(lambda x: quantize(x, 0.25))(0.3)), 1.0)
     assert float(quantize(jnp.float64(0.3), 0.25)) == 0.25

@@ -1,4 +1,5 @@
-"""``rise-jax simulate``: one closed-loop rollout -> metrics.json, trajectory.npz, errors.png, tool.png.
+"""``rise-jax simulate``: one closed-loop rollout -> metrics.json, trajectory.npz, errors.png, tool.png
+(and rotors.png when the realism profile has rotors).
 
 The true plant is the nominal one with masses and inertias scaled by (1 + --scale);
 the controller always uses the nominal parameters.
@@ -13,9 +14,10 @@ import jax
 import numpy as np
 
 from rise_jax.cli import common
+from rise_jax.loop.realism import profile_summary
 from rise_jax.metrics import format_mm, rollout_dict
 from rise_jax.output_files import write_json, write_npz
-from rise_jax.plots import plot_tool_path, plot_tracking_errors
+from rise_jax.plots import plot_rotors, plot_tool_path, plot_tracking_errors
 from rise_jax.rollout import make_rollout
 from rise_jax.uncertainty import scale_params
 
@@ -31,6 +33,7 @@ def add_arguments(p) -> None:
         "--scale", type=common.finite_float, default=0.0,
         help="true masses and inertias = (1 + x) x nominal (0.3: the paper's x1.3 plant)",
     )  # fmt: skip
+    p.add_argument("--seed", type=common.nonnegative_int, default=0, help="seeds the sensor noise of a realism profile")
     common.add_output_flags(p)
 
 
@@ -47,12 +50,15 @@ def prepare(args):
 
     def work(out: Path) -> int:
         run = jax.jit(make_rollout(model, args.controller, settings))
+        if not settings.realism.ideal:
+            common.say(profile_summary(settings.realism, model))
         common.say("compiling…")
         start = time.perf_counter()
-        compiled = run.lower(true_params, nominal, gains, scenario).compile()
+        key = jax.random.PRNGKey(args.seed)
+        compiled = run.lower(true_params, nominal, gains, scenario, key).compile()
         compile_s = time.perf_counter() - start
         start = time.perf_counter()
-        result = jax.block_until_ready(compiled(true_params, nominal, gains, scenario))
+        result = jax.block_until_ready(compiled(true_params, nominal, gains, scenario, key))
         wall = time.perf_counter() - start
         metrics = rollout_dict(result.metrics, settings)
         metrics.update(controller=args.controller, scale=args.scale, compile_time_s=compile_s, wall_time_s=wall)
@@ -62,6 +68,10 @@ def prepare(args):
                              title=f"{args.controller}, scenario {args.scenario}")  # fmt: skip
         plot_tool_path({args.controller: result.trajectory}, out / "tool.png",
                        title=f"{args.controller}, scenario {args.scenario}: tool point")  # fmt: skip
+        rotors = settings.realism.rotor_set(model)
+        if rotors is not None:
+            plot_rotors(result.trajectory, rotors, out / "rotors.png",
+                        title=f"{args.controller}, scenario {args.scenario}, realism {settings.realism.name}: rotors")  # fmt: skip
         window = min(settings.final_window, settings.duration)
         if metrics["status"] != "ok":
             print(f"simulation failed: {metrics['status']} at control step {metrics['failure_step']} "
@@ -75,6 +85,11 @@ def prepare(args):
             f"true CoM {shown('final_rms_position_error_m')}, tool {shown('final_rms_ee_error_m')}; "
             f"compile {compile_s:.1f} s, run {wall:.2f} s -> {out}"
         )
+        if rotors is not None:
+            print(f"rotors: {metrics['rotor_limit_time_s']:.3f} s at a limit, peak setpoint "
+                  f"{metrics['peak_rotor_command_N']:.2f} N of {float(max(rotors.thrust_max)):.2f} N, largest "
+                  f"undelivered thrust {metrics['max_undelivered_thrust_N']:.3g} N, torque "
+                  f"{metrics['max_undelivered_torque_Nm']:.3g} N m")  # fmt: skip
         return 0
 
     return work

@@ -4,14 +4,12 @@ Two kinds, chosen before tracing (:class:`EstimatorConfig`):
 
 ``identity``
     q_hat = [position; attitude; joint], qd_hat = [velocity; Q(attitude)^{-1} body_rate;
-    joint_rate]: the delivered samples as they are (held between samples, delayed by their
-    latency). Needs every channel.
+    joint_rate]: the delivered samples as they are (held, delayed). Needs every channel.
 
 ``kalman``
     Decoupled per-axis filters, predicted every control period h and updated with a channel
-    only when it delivers a fresh sample. A channel's measurement variance is
-    R = sigma^2 + delta^2 / 12 (noise plus the uniform error of a quantizer of step delta),
-    floored at :data:`MIN_VARIANCE`.
+    only when it delivers a fresh sample, with R = sigma^2 + delta^2 / 12 (its noise plus
+    the uniform error of a quantizer of step delta), floored at :data:`MIN_VARIANCE`.
 
     *Constant-velocity axes* (the base position; the attitude without a gyro; the joints
     without a joint-rate channel), state x = [s, v], covariance P (2 x 2)::
@@ -20,34 +18,35 @@ Two kinds, chosen before tracing (:class:`EstimatorConfig`):
         update   S = H P H^T + R,  K = P H^T / S,  x <- x + K (z - H x),
                  P <- (I - K H) P (I - K H)^T + K R K^T          (Joseph form)
 
-    q_a is the white-acceleration spectral density (``*_accel_noise``). A position (angle)
-    sample L periods old is compared with the state through H = [1, -L h] -- the constant-
-    velocity model carried back over the delay, which removes the lag bias v L h; a velocity
-    sample uses H = [0, 1] (the model's velocity is constant over the delay). Position and
-    velocity samples of one period are fused one after the other (their noises are
-    independent, so this equals the joint update).
+    q_a: the white-acceleration spectral density (``*_accel_noise``). A position (angle)
+    sample L periods old is compared with the state through H = [1, -L h], the model carried
+    back over the delay (no lag bias v L h); a velocity sample through H = [0, 1]. Position
+    and velocity samples of one period are fused in turn (independent noises: the same as
+    the joint update).
 
     *Rate-driven axes* (the attitude with a gyro; the joints with a joint-rate channel),
-    one state s per axis, driven by the measured rate r_m (the gyro's Euler rates
-    Q(s_hat)^{-1} omega_m, or the joint rates)::
+    one state s per axis driven by the measured rate r_m: the joint rates, or the gyro's
+    Euler rates Q(s')^{-1} omega_m at the attitude predicted for the end of the period,
+    s' = s + h Q(s)^{-1} omega_m, where the gyro sampled (one fixed-point step of the
+    implicit s_k = s_{k-1} + h Q(s_k)^{-1} omega_k)::
 
         predict  s <- s + h r_m,  P <- P + h^2 sigma_r^2
         update   K = P / (P + R),  s <- s + K (z + L h r_m - s),  P <- (1 - K)^2 P + K^2 R
 
-    with sigma_r^2 the rate channel's variance mapped per axis, [Q^{-1} Q^{-T}]_ii sigma_g^2
-    for the gyro. Per-axis variances neglect the cross-covariances Q^{-1} creates between
-    the angles (zero at roll = pitch = 0), the error of Q^{-1}(s_hat) itself (attitude error
-    times rate, second order), and the correlation of a held gyro sample repeated over
-    several periods. The rate output is the measured rate through a first-order low-pass of
-    cutoff f_c, y <- y + (1 - exp(-2 pi f_c h)) (r_m - y) (f_c = inf: no filtering), the gyro
-    filtered in the body frame and mapped by Q(s_hat)^{-1}. Attitude innovations are wrapped
-    to (-pi, pi].
+    sigma_r^2 is the rate channel's R, times [Q^{-1} Q^{-T}]_ii for the gyro. Per-axis
+    variances neglect the cross-covariances Q^{-1} creates between the angles (none at
+    roll = pitch = 0), the error of Q^{-1}(s') itself (attitude error x rate, second order)
+    and the correlation of a held gyro sample repeated over several periods. The rate
+    output is r_m through a first-order low-pass of cutoff f_c,
+    y <- y + (1 - exp(-2 pi f_c h)) (r_m - y) (f_c = inf: none); the gyro is filtered in the
+    body frame and mapped by Q(s)^{-1}. Attitude innovations are wrapped to (-pi, pi].
 
-    The filter starts at the true initial state with the steady-state covariance of a
-    measurement every period (the discrete algebraic Riccati equation, solved in jnp by the
-    doubling algorithm so that it stays traced); with a slower channel the covariance
-    settles to its periodic steady state within a few samples. Without a position channel
-    (velocity only) the position variance starts at 0 and grows: dead reckoning.
+    The filter starts at the true initial state with the steady covariance of a sample
+    every period (the filter's discrete algebraic Riccati equation, solved in jnp by
+    doubling, so it stays traced); slower channels settle to their periodic steady state
+    within a few samples. An angle with only its rate measured starts with variance 0 and
+    drifts (dead reckoning). init describes t = 0, as do the samples of step 0: the first
+    step fuses them without predicting.
 """
 
 from __future__ import annotations
@@ -91,7 +90,9 @@ class EstimatorParams(NamedTuple):
 
 # A multirotor's acceleration changes by a few m/s^2 within a fraction of a second (velocity
 # std sqrt(q_a t): 0.3 m/s after 0.1 s); an arm's joints and the attitude move faster.
-ESTIMATOR_DEFAULTS = dict(position_accel_noise=1.0, joint_accel_noise=10.0, rate_cutoff=math.inf, attitude_accel_noise=10.0)
+ESTIMATOR_DEFAULTS = dict(
+    position_accel_noise=1.0, joint_accel_noise=10.0, rate_cutoff=math.inf, attitude_accel_noise=10.0
+)
 
 
 def estimator_params(dtype=jnp.float64, **values) -> EstimatorParams:
@@ -100,6 +101,7 @@ def estimator_params(dtype=jnp.float64, **values) -> EstimatorParams:
     if unknown:
         raise ValueError(f"unknown estimator parameter(s) {sorted(unknown)}; use {sorted(ESTIMATOR_DEFAULTS)}")
     merged = {**ESTIMATOR_DEFAULTS, **values}
+    dtype = jax.dtypes.canonicalize_dtype(dtype)  # float32 where x64 is off, without a warning
     return EstimatorParams(**{name: jnp.asarray(merged[name], dtype) for name in EstimatorParams._fields})
 
 
@@ -113,6 +115,9 @@ class EstimatorState(NamedTuple):
     # (6 + n, 3) error covariance [P_ss, P_sv, P_vv] per axis (m^2, m^2/s, m^2/s^2 or in rad);
     # rate-driven axes keep P_ss only (the others 0)
     cov: jnp.ndarray
+    # () bool: False at t = 0, so the first step fuses the samples taken at t = 0 (the time
+    # init describes) without predicting a period ahead
+    started: jnp.ndarray
 
 
 def measurement_variance(channel, dtype):
@@ -157,13 +162,6 @@ def cv_update(s, v, P, z, H, R, fresh, wrap=False):
     new_P = (joseph[0] + k0 * k0 * R, joseph[1] + k0 * k1 * R, joseph[2] + k1 * k1 * R)
     pick = lambda new, old: jnp.where(fresh, new, old)  # noqa: E731
     return pick(s + k0 * innovation, s), pick(v + k1 * innovation, v), tuple(map(pick, new_P, P))
-
-
-def scalar_update(s, P, z, R, fresh, wrap=False):
-    """One-state update with z = s + noise(R) where ``fresh``."""
-    gain = P / (P + R)
-    innovation = _wrap(z - s) if wrap else z - s
-    return jnp.where(fresh, s + gain * innovation, s), jnp.where(fresh, (1.0 - gain) ** 2 * P + gain**2 * R, P)
 
 
 def _inverse2(M):
@@ -252,32 +250,31 @@ def make_estimator(model, config: EstimatorConfig, sensor_config: SensorConfig, 
             _, _, P = cv_update(zero, zero, P, zero, (0.0, 1.0), R[rate], yes)
         return P
 
-    def driven_posterior(rate_var_h2, R_angle, angle, size, dtype):
+    def driven_posterior(rate_variance, R, angle, size, dtype):
+        zero = jnp.zeros(size, dtype)
         if not has[angle]:
-            return (jnp.zeros(size, dtype),) * 3
-        prior = rate_driven_steady_prior(rate_var_h2, R_angle)
-        return prior * R_angle / (prior + R_angle), jnp.zeros(size, dtype), jnp.zeros(size, dtype)
+            return zero, zero, zero
+        prior = rate_driven_steady_prior(h**2 * rate_variance, R[angle])
+        return prior * R[angle] / (prior + R[angle]), zero, zero
 
     def init(params, sparams, q0, qd0):
         dtype = q0.dtype
-        R = variances(sparams, dtype)
-        covs = [cv_posterior(params.position_accel_noise, R, "position", "velocity", 3, dtype)]
-        rates = [qd0[:3]]
         params = jax.tree.map(lambda x: jnp.asarray(x, dtype), params)
-        if gyro:
-            spread = jnp.sum(euler_rate_matrix_inverse(q0[3:6]) ** 2, axis=1)
-            covs.append(driven_posterior(h**2 * R["body_rate"] * spread, R["attitude"], "attitude", 3, dtype))
-            rates.append(euler_rate_matrix(q0[3:6]) @ qd0[3:6])  # the low-pass starts at the body rate
-        else:
-            covs.append(cv_posterior(params.attitude_accel_noise, R, "attitude", "body_rate", 3, dtype))
-            rates.append(qd0[3:6])
-        if joint_rates:
-            covs.append(driven_posterior(jnp.full(n, h**2 * R["joint_rate"]), R["joint"], "joint", n, dtype))
-        else:
-            covs.append(cv_posterior(params.joint_accel_noise, R, "joint", "joint_rate", n, dtype))
-        rates.append(qd0[6:])
-        cov = jnp.concatenate([jnp.stack(jnp.broadcast_arrays(*c), axis=1) for c in covs]).astype(dtype)
-        return EstimatorState(q0, jnp.concatenate(rates), cov)
+        R = variances(sparams, dtype)
+        spread = jnp.sum(euler_rate_matrix_inverse(q0[3:6]) ** 2, axis=1)
+        covs = [
+            cv_posterior(params.position_accel_noise, R, "position", "velocity", 3, dtype),
+            driven_posterior(R["body_rate"] * spread, R, "attitude", 3, dtype)
+            if gyro
+            else cv_posterior(params.attitude_accel_noise, R, "attitude", "body_rate", 3, dtype),
+            driven_posterior(jnp.full(n, R["joint_rate"]), R, "joint", n, dtype)
+            if joint_rates
+            else cv_posterior(params.joint_accel_noise, R, "joint", "joint_rate", n, dtype),
+        ]
+        # A gyro-driven attitude keeps its low-pass state in the body frame: start it at Q phi'.
+        attitude_rate = euler_rate_matrix(q0[3:6]) @ qd0[3:6] if gyro else qd0[3:6]
+        rate = jnp.concatenate([qd0[:3], attitude_rate, qd0[6:]])
+        return EstimatorState(q0, rate, _stack_covariances(covs), jnp.zeros((), bool))
 
     def step(params, sparams, state, m):
         dtype = state.q.dtype
@@ -287,9 +284,10 @@ def make_estimator(model, config: EstimatorConfig, sensor_config: SensorConfig, 
         fresh = {c: m.fresh[i] for c, i in fresh_of.items()}
         alpha = -jnp.expm1(-2.0 * jnp.pi * params.rate_cutoff.astype(dtype) * h)  # low-pass weight
         cov = lambda rows: tuple(state.cov[rows, j] for j in range(3))  # noqa: E731
+        dt = jnp.where(state.started, h, 0.0).astype(dtype)  # prediction horizon
 
         def cv_group(rows, accel_noise, angle, rate, wrap):
-            s, v, P = cv_predict(state.q[rows], state.rate[rows], cov(rows), h, accel_noise)
+            s, v, P = cv_predict(state.q[rows], state.rate[rows], cov(rows), dt, accel_noise)
             if has[angle]:
                 z = getattr(m, angle)
                 s, v, P = cv_update(s, v, P, z, (1.0, -lag[angle]), R[angle], fresh[angle], wrap)
@@ -297,52 +295,58 @@ def make_estimator(model, config: EstimatorConfig, sensor_config: SensorConfig, 
                 s, v, P = cv_update(s, v, P, getattr(m, rate), (0.0, 1.0), R[rate], fresh[rate])
             return s, v, v, P
 
-        def driven_group(rows, measured_rate, rate_var_h2, angle, raw_rate, wrap):
-            s = state.q[rows] + h * measured_rate
-            P = state.cov[rows, 0] + rate_var_h2
+        def driven_group(rows, measured_rate, rate_variance, angle, raw_rate, wrap):
+            s = state.q[rows] + dt * measured_rate
+            zero = jnp.zeros_like(s)
+            P = (state.cov[rows, 0] + dt**2 * rate_variance, zero, zero)  # a one-state filter
             if has[angle]:
                 z = getattr(m, angle) + lag[angle] * measured_rate
-                s, P = scalar_update(s, P, z, R[angle], fresh[angle], wrap)
-            filtered = state.rate[rows] + alpha * (raw_rate - state.rate[rows])
-            zero = jnp.zeros_like(P)
-            return s, filtered, (P, zero, zero)
+                s, _, P = cv_update(s, zero, P, z, (1.0, 0.0), R[angle], fresh[angle], wrap)
+            return s, state.rate[rows] + alpha * (raw_rate - state.rate[rows]), P
 
         position = slice(0, 3)
         s_p, v_p, rate_p, P_p = cv_group(position, params.position_accel_noise, "position", "velocity", False)
         attitude = slice(3, 6)
         if gyro:
-            Q_inverse = euler_rate_matrix_inverse(state.q[attitude])
-            spread = jnp.sum(Q_inverse**2, axis=1)
+            # The gyro sample belongs to the end of the period: map it at the attitude
+            # predicted there (one fixed-point step of phi_k = phi_{k-1} + h Q(phi_k)^{-1} omega_k).
+            ahead = state.q[attitude] + dt * (euler_rate_matrix_inverse(state.q[attitude]) @ m.body_rate)
+            Q_inverse = euler_rate_matrix_inverse(ahead)
             euler_rate = Q_inverse @ m.body_rate
-            s_a, body_lp, P_a = driven_group(
-                attitude, euler_rate, h**2 * R["body_rate"] * spread, "attitude", m.body_rate, True
-            )
+            spread = jnp.sum(Q_inverse**2, axis=1)
+            gyro_variance = R["body_rate"] * spread
+            s_a, body_lp, P_a = driven_group(attitude, euler_rate, gyro_variance, "attitude", m.body_rate, True)
             rate_a, out_a = body_lp, euler_rate_matrix_inverse(s_a) @ body_lp
         else:
             s_a, rate_a, out_a, P_a = cv_group(attitude, params.attitude_accel_noise, "attitude", "body_rate", True)
         joints = slice(6, 6 + n)
         if joint_rates:
-            s_j, rate_j, P_j = driven_group(joints, m.joint_rate, h**2 * R["joint_rate"], "joint", m.joint_rate, False)
+            s_j, rate_j, P_j = driven_group(joints, m.joint_rate, R["joint_rate"], "joint", m.joint_rate, False)
             out_j = rate_j
         else:
             s_j, rate_j, out_j, P_j = cv_group(joints, params.joint_accel_noise, "joint", "joint_rate", False)
 
         q_hat = jnp.concatenate([s_p, s_a, s_j])
         qd_hat = jnp.concatenate([rate_p, out_a, out_j])
-        cov_new = jnp.concatenate([jnp.stack(jnp.broadcast_arrays(*P), axis=1) for P in (P_p, P_a, P_j)])
-        return q_hat, qd_hat, EstimatorState(q_hat, jnp.concatenate([v_p, rate_a, rate_j]), cov_new)
+        rates = jnp.concatenate([v_p, rate_a, rate_j])
+        return q_hat, qd_hat, EstimatorState(q_hat, rates, _stack_covariances([P_p, P_a, P_j]), jnp.ones((), bool))
 
     return Estimator(init, step)
 
 
+def _stack_covariances(groups):
+    """(6 + n, 3) from the per-group covariance tuples (P_ss, P_sv, P_vv)."""
+    return jnp.concatenate([jnp.stack(jnp.broadcast_arrays(*P), axis=1) for P in groups])
+
+
 def _identity_init(params, sparams, q0, qd0):
-    return EstimatorState(q0, qd0, jnp.zeros((q0.shape[0], 3), q0.dtype))
+    return EstimatorState(q0, qd0, jnp.zeros((q0.shape[0], 3), q0.dtype), jnp.zeros((), bool))
 
 
 def _identity_step(params, sparams, state, m):
     q_hat = jnp.concatenate([m.position, m.attitude, m.joint])
     qd_hat = jnp.concatenate([m.velocity, euler_rate_matrix_inverse(m.attitude) @ m.body_rate, m.joint_rate])
-    return q_hat, qd_hat, EstimatorState(q_hat, qd_hat, state.cov)
+    return q_hat, qd_hat, EstimatorState(q_hat, qd_hat, state.cov, jnp.ones((), bool))
 
 
 # --- analytic steady states (NumPy / SciPy), for tests and sizing ------------------------
@@ -360,7 +364,9 @@ def cv_steady_state(period, accel_noise, position_variance, velocity_variance=No
     return prior, (np.eye(2) - gain @ H) @ prior, gain
 
 
-def steady_state_error_covariance(period, accel_noise, position_variance, velocity_variance=None, truth_accel_noise=0.0):
+def steady_state_error_covariance(
+    period, accel_noise, position_variance, velocity_variance=None, truth_accel_noise=0.0
+):
     """(2, 2) a posteriori error covariance of the steady constant-velocity filter on a truth
     driven by white acceleration of density ``truth_accel_noise`` (0: constant velocity).
 
@@ -393,24 +399,3 @@ def _cv_matrices(period, accel_noise, position_variance, velocity_variance):
         return F, Q, np.array([[1.0, 0.0]]), np.array([[position_variance]])
     return F, Q, np.eye(2), np.diag([position_variance, velocity_variance])
 
-
-__all__ = [
-    "ESTIMATOR_DEFAULTS",
-    "Estimator",
-    "EstimatorConfig",
-    "EstimatorParams",
-    "EstimatorState",
-    "KINDS",
-    "MIN_VARIANCE",
-    "cv_predict",
-    "cv_steady_prior",
-    "cv_steady_state",
-    "cv_update",
-    "estimator_params",
-    "make_estimator",
-    "measurement_variance",
-    "rate_driven_steady_prior",
-    "rate_driven_steady_state",
-    "scalar_update",
-    "steady_state_error_covariance",
-]

@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rise_jax.loop.actuators import Actuator, ActuatorParams
+from rise_jax.loop.observer import REALISM_STREAM
 from rise_jax.loop.estimators import EstimatorConfig, EstimatorParams, estimator_params
 from rise_jax.loop.rotors import ROTOR_PRESETS, rotor_preset
 from rise_jax.loop.sensors import CHANNELS, SensorConfig, SensorParams, sensor_params
@@ -52,7 +53,7 @@ PROFILES = ("ideal", "lab", "harsh")
 _TOP_KEYS = {"name", "description", "actuator", "sensors", "estimator", "draws"}
 _ACTUATOR_KEYS = {"rotors", "time_constant_up", "time_constant_down", "joint_time_constant", "joint_speed_limit"}
 _CHANNEL_KEYS = {"rate", "noise", "latency", "quantization", "quantization_bits"}
-_ESTIMATOR_KEYS = {"kind", "position_accel_noise", "joint_accel_noise", "rate_cutoff"}
+_ESTIMATOR_KEYS = {"kind", "position_accel_noise", "joint_accel_noise", "attitude_accel_noise", "rate_cutoff"}
 _DRAW_KEYS = {"motor_time_constant", "noise", "latency"}
 MAX_LATENCY = 1000  # control periods: a delay line beyond this is a typo, not a vehicle
 
@@ -159,6 +160,15 @@ def sample_realism(realism: Realism, nominal: RealismParams, key) -> RealismPara
         extra = jax.random.randint(k_latency, (), spread.latency[0], spread.latency[1] + 1, jnp.int32)
         sensor = SensorParams(*(ch._replace(noise=ch.noise * scale, latency=ch.latency + extra) for ch in sensor))
     return RealismParams(sensor, nominal.estimator, actuator)
+
+
+def realism_for_key(realism: Realism, model, dtype, key) -> RealismParams | None:
+    """The profile's numbers for the rollout seeded by ``key``: drawn from the key's own
+    stream when the profile has [draws], else None (the nominal numbers). Monte Carlo and
+    the tuner call it per draw, so draw i's vehicle depends on (seed, i) only."""
+    if not realism.spread.random:
+        return None
+    return sample_realism(realism, realism.default_params(model, dtype), jax.random.fold_in(key, REALISM_STREAM))
 
 
 def load_realism(name_or_path) -> Realism:

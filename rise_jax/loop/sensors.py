@@ -112,6 +112,7 @@ def sensor_params(dtype=jnp.float64, **per_channel) -> SensorParams:
     unknown = set(per_channel) - set(CHANNELS)
     if unknown:
         raise ValueError(f"unknown sensor channel(s) {sorted(unknown)}; the channels are {list(CHANNELS)}")
+    dtype = jax.dtypes.canonicalize_dtype(dtype)  # float32 where x64 is off, without a warning
     out = {}
     for channel in CHANNELS:
         values = dict(noise=0.0, rate=math.inf, latency=0, quantization=0.0)
@@ -139,7 +140,7 @@ def sensor_params(dtype=jnp.float64, **per_channel) -> SensorParams:
 
 
 def samples_at(k, rate, period: float, dtype):
-    """() bool: a channel of ``rate`` Hz takes a sample at control step ``k``.
+    """bool, shaped like ``rate``: a channel of ``rate`` Hz takes a sample at control step ``k``.
 
     k = 0, or floor(k x) > floor((k - 1) x) with x = min(rate period, 1) samples per period.
     The counts carry a tolerance of a few ulps of k x, so a ratio that is an integer in
@@ -247,13 +248,13 @@ def make_sensor(model, config: SensorConfig, period: float) -> Sensor:
         truth = true_values(q, qd)
         dtype = truth.dtype
         # One key per channel, its draws batched into one (6, widest) block: one random-bits
-        # kernel instead of six (and a sixth of the compiled program).
+        # kernel instead of six (and about half the compiled program).
         keys = jax.random.split(jax.random.fold_in(key, k), len(CHANNELS))
         block = jax.vmap(lambda kc: jax.random.normal(kc, (widest,), dtype))(keys)
         unit = jnp.concatenate([block[c, : sizes[c]] for c in range(len(CHANNELS))])
         sample = truth + per_entry(params, "noise").astype(dtype) * unit
         sample = quantize(sample, per_entry(params, "quantization").astype(dtype))
-        ticks = jnp.stack([samples_at(k, getattr(params, c).rate, period, dtype) for c in CHANNELS])
+        ticks = samples_at(k, jnp.stack([getattr(params, c).rate for c in CHANNELS]), period, dtype)
         held = jnp.where(ticks[index], sample, state.held)
         line = jnp.concatenate([held[None], state.line[:-1]])
         line_fresh = jnp.concatenate([ticks[None], state.line_fresh[:-1]])
@@ -266,20 +267,3 @@ def make_sensor(model, config: SensorConfig, period: float) -> Sensor:
 
     return Sensor(init, step)
 
-
-__all__ = [
-    "CHANNELS",
-    "ChannelParams",
-    "Measurement",
-    "Sensor",
-    "SensorConfig",
-    "SensorParams",
-    "SensorState",
-    "channel_sizes",
-    "make_sensor",
-    "quantize",
-    "samples_at",
-    "sensor_params",
-    "split_channels",
-    "true_values",
-]

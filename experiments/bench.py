@@ -37,6 +37,7 @@ from rise_jax.controllers import ControlSettings
 from rise_jax.devices import host_core_count, shard_draws, use_cpu_cores
 from rise_jax.dynamics import forward_dynamics
 from rise_jax.gains import default_gains
+from rise_jax.loop.realism import IDEAL, load_realism
 from rise_jax.mjcf import lift_zero_moments, to_mjcf
 from rise_jax.output_files import FolderError, OutputFolder, write_json
 from rise_jax.references import paper_scenario
@@ -91,12 +92,13 @@ GRADIENT_VARIANTS = {
 }
 
 
-def gradient_cost(model, nominal, draws: int, duration: float, dtype) -> dict:
+def gradient_cost(model, nominal, draws: int, duration: float, dtype, realism=IDEAL) -> dict:
     """(d): value_and_grad of the tuning batch loss vs the forward batch evaluation."""
     nom = nominal.astype(dtype)
     gains = {k: v.astype(dtype) for k, v in default_gains("rise", model, nominal).items()}
     scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2, model.n_joints))
-    settings = SimSettings(duration=duration, record=False, control=ControlSettings(sign="smooth", sign_eps=0.05))
+    settings = SimSettings(duration=duration, record=False, control=ControlSettings(sign="smooth", sign_eps=0.05),
+                           realism=realism)  # fmt: skip
     param = GainParametrization("rise", gains)
     sampler = make_batch_sampler(nom, scenario.disturbance, UncertaintySpec())
     batch = sampler(jax.random.key(0), jnp.arange(draws))
@@ -145,13 +147,14 @@ def gradient_cost(model, nominal, draws: int, duration: float, dtype) -> dict:
     return result
 
 
-def single_rollout(model, nominal, duration: float, dtype) -> dict:
+def single_rollout(model, nominal, duration: float, dtype, realism=IDEAL) -> dict:
     """(e): one closed-loop RISE rollout of ``duration`` s at batch 1, metrics only."""
     nom = nominal.astype(dtype)
     gains = {k: v.astype(dtype) for k, v in default_gains("rise", model, nominal).items()}
     scenario = jax.tree.map(lambda x: x.astype(dtype), paper_scenario(2, model.n_joints))
-    rollout = make_rollout(model, "rise", SimSettings(duration=duration, record=False))
-    run = jax.jit(lambda p: rollout(p, nom, gains, scenario).metrics.tracking_cost)
+    rollout = make_rollout(model, "rise", SimSettings(duration=duration, record=False, realism=realism))
+    key = jax.random.PRNGKey(0)  # the sensors' noise, where the profile has sensors
+    run = jax.jit(lambda p: rollout(p, nom, gains, scenario, key=key).metrics.tracking_cost)
     true = nom._replace(link_mass=1.3 * nom.link_mass)
     first, best = _timed(run, true, repeats=2)
     return {"duration_s": duration, "dtype": str(jnp.dtype(dtype)), "wall_s": best, "compile_s": first - best}
@@ -208,6 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--grad-draws", type=positive_int, default=16, help="(d): draws of the gradient batch")
     parser.add_argument("--grad-duration", type=_horizon, default=2.0, help="(d): horizon of the gradient batch, s")
     parser.add_argument("--skip-extras", action="store_true", help="measure only (a)-(c), not (d) and (e)")
+    parser.add_argument("--realism", default="ideal", help="realism profile of (c)-(e): ideal, lab, harsh or a file")
     return parser
 
 
@@ -217,6 +221,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if mujoco is None:
         parser.error("the benchmark's reference is MuJoCo, not installed; install it: pip install 'mujoco>=3.1'")
+    try:
+        load_realism(args.realism)
+    except ValueError as exc:
+        parser.error(f"--realism: {exc}")
     folder = OutputFolder(args.out, "bench", overwrite=True)
     try:
         folder.claim()
@@ -236,6 +244,7 @@ def main(argv=None) -> int:
 def run(args) -> dict:
     """Measure (a)-(c), and (d), (e) unless ``args.skip_extras``; the bench.json document."""
     model, nominal = rise_jax.paper_model()
+    realism = load_realism(args.realism)
     dt = DT
     n_dof = model.n_dof
     n_devices = jax.device_count()
@@ -261,9 +270,10 @@ def run(args) -> dict:
 
             return jax.lax.scan(step, jnp.concatenate([q0, jnp.zeros_like(q0)]), None, length=args.steps)[0]
 
-        rollout = make_rollout(model, "rise", SimSettings(duration=args.steps * dt, record=False))
+        rollout = make_rollout(model, "rise", SimSettings(duration=args.steps * dt, record=False, realism=realism))
         plant = jax.jit(jax.vmap(open_loop))
-        closed = jax.jit(jax.vmap(lambda p: rollout(p, nom, gains, scenario).metrics.tracking_cost))
+        key = jax.random.PRNGKey(0)  # the sensors' noise, where the profile has sensors
+        closed = jax.jit(jax.vmap(lambda p: rollout(p, nom, gains, scenario, key=key).metrics.tracking_cost))
         for batch in args.batches:
             factors = jnp.linspace(1.0, 1.3, batch, dtype=dtype)
             params = jax.vmap(lambda f: scale_params(nom, f))(factors)
@@ -322,6 +332,7 @@ def run(args) -> dict:
         "mujoco_rk4_steps_per_s_before_after": [mujoco_before, mujoco_after],
         "rows": rows,
         "steps": args.steps,
+        "realism": realism.name,
         "devices": [str(d) for d in jax.devices()],
     }
     print(
@@ -331,7 +342,7 @@ def run(args) -> dict:
         f"{result['closed_loop_ratio_to_mujoco_one_device']})"
     )
     if not args.skip_extras:
-        result["gradient"] = gradient_cost(model, nominal, args.grad_draws, args.grad_duration, jnp.float32)
+        result["gradient"] = gradient_cost(model, nominal, args.grad_draws, args.grad_duration, jnp.float32, realism)
         g = result["gradient"]
         print(f"value_and_grad, {g['draws']} draws x {g['duration_s']} s f32, forward {g['forward_s']:.2f} s "
               f"(XLA temp {(g['forward_temp_bytes'] or 0) / 2**20:.1f} MiB):", flush=True)  # fmt: skip
@@ -341,7 +352,7 @@ def run(args) -> dict:
                 f"XLA temp {(v['value_and_grad_temp_bytes'] or 0) / 2**20:.0f} MiB, compile {v['value_and_grad_compile_s']:.1f} s",
                 flush=True,
             )
-        result["single_rollout_15s"] = [single_rollout(model, nominal, 15.0, d) for d in (jnp.float32, jnp.float64)]
+        result["single_rollout_15s"] = [single_rollout(model, nominal, 15.0, d, realism) for d in (jnp.float32, jnp.float64)]
         for r in result["single_rollout_15s"]:
             print(f"one 15 s rollout, batch 1, {r['dtype']}: {r['wall_s']:.2f} s (compile {r['compile_s']:.1f} s)", flush=True)
     return result

@@ -13,6 +13,7 @@ import jax
 import numpy as np
 
 from rise_jax.controllers import ControlSettings
+from rise_jax.loop.realism import Realism, load_realism
 from rise_jax.metrics import rollout_dict
 from rise_jax.plots import plot_tracking_errors
 from rise_jax.problem import load_problem, resolve_gains
@@ -54,6 +55,8 @@ def simulate(
     disturbance: bool = True,
     settings: SimSettings | None = None,
     x64: bool = True,
+    realism=None,
+    seed: int = 0,
 ) -> SimulationResult:
     """Simulate one closed-loop rollout.
 
@@ -67,6 +70,9 @@ def simulate(
         disturbance: False drops the scenario's disturbance.
         settings: rollout settings (dt, control period, sign, ...); ``duration`` overrides its duration.
         x64: enable float64 (the default; our MuJoCo checks are in float64).
+        realism: None (the settings' profile, by default ideal), a profile name ("ideal",
+            "lab", "harsh"), a profile TOML path, or a :class:`rise_jax.loop.realism.Realism`.
+        seed: seeds the sensor noise of the profile.
     Returns:
         A :class:`SimulationResult`.
     Raises:
@@ -80,8 +86,11 @@ def simulate(
     resolved = resolve_gains(controller, gains, problem.model, problem.nominal)
     base = settings if settings is not None else SimSettings(control=ControlSettings())
     run_settings = replace(base, duration=duration or (problem.duration if settings is None else base.duration))
+    if realism is not None:
+        run_settings = replace(run_settings, realism=realism if isinstance(realism, Realism) else load_realism(realism))
     run = jax.jit(make_rollout(problem.model, controller, run_settings))
     true_params = scale_params(problem.nominal, 1.0 + scale)
-    result = jax.block_until_ready(run(true_params, problem.nominal, resolved, problem.scenario))
+    key = jax.random.PRNGKey(seed)
+    result = jax.block_until_ready(run(true_params, problem.nominal, resolved, problem.scenario, key))
     trajectory = jax.tree.map(np.asarray, result.trajectory)
     return SimulationResult(rollout_dict(result.metrics, run_settings), result.metrics, trajectory, controller, run_settings)

@@ -45,6 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rise_jax.control_rate import CONTROL_RATE_LIMIT, make_rate_factors, rate_excess
+from rise_jax.loop.realism import realism_for_key
 from rise_jax.references import Scenario
 from rise_jax.rollout import OK, make_rollout
 
@@ -160,7 +161,8 @@ def make_batch_loss(model, controller: str, param, settings, config: LossConfig,
 
     def one(z, nominal, params, scenario, key, eps):
         gains = param.to_gains(z)
-        metrics = rollout(params, nominal, gains, scenario, key, sign_eps=eps).metrics
+        vehicle = realism_for_key(settings.realism, model, params.base_mass.dtype, key)
+        metrics = rollout(params, nominal, gains, scenario, key, sign_eps=eps, realism_params=vehicle).metrics
         cost, finite = _guarded_cost(metrics, config, n, rate(params, nominal, gains, scenario, eps))
         return cost, (metrics, finite)
 
@@ -189,7 +191,8 @@ def make_batch_evaluation(model, controller: str, settings, config: LossConfig, 
     n = model.n_joints
 
     def one(gains, nominal, params, scenario, key):
-        metrics = rollout(params, nominal, gains, scenario, key).metrics
+        vehicle = realism_for_key(settings.realism, model, params.base_mass.dtype, key)
+        metrics = rollout(params, nominal, gains, scenario, key, realism_params=vehicle).metrics
         return _guarded_cost(metrics, config, n, rate(params, nominal, gains, scenario))[0], metrics
 
     batched = jax.vmap(one, in_axes=_axes(per_draw_reference))

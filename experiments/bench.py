@@ -13,6 +13,8 @@
     same batch's forward evaluation, with XLA's temporary-buffer size of each program, for
     three checkpointing variants (``GRADIENT_VARIANTS``);
 (e) ours: one 15 s closed-loop rollout at batch 1 (wall time after compile, and compile).
+With ``--realism PROFILE`` (c)-(e) run the profile's loop, and (c) also times the ideal
+loop beside it (``closed_loop_over_ideal``).
 Prints a table with the ratios to (a) and writes DIR/bench.json, whose top-level
 ``closed_loop_ratio_to_mujoco`` is the best closed-loop f32 rate at batch >= 256 over (a)
 (``closed_loop_ratio_to_mujoco_one_device``: the same on one device, a per-core figure).
@@ -274,6 +276,12 @@ def run(args) -> dict:
         plant = jax.jit(jax.vmap(open_loop))
         key = jax.random.PRNGKey(0)  # the sensors' noise, where the profile has sensors
         closed = jax.jit(jax.vmap(lambda p: rollout(p, nom, gains, scenario, key=key).metrics.tracking_cost))
+        # Under a profile, the ideal loop is timed beside it: the profile's cost as a ratio
+        # measured in the same run.
+        ideal_rollout = make_rollout(model, "rise", SimSettings(duration=args.steps * dt, record=False))
+        closed_ideal = None if realism.ideal else jax.jit(
+            jax.vmap(lambda p: ideal_rollout(p, nom, gains, scenario).metrics.tracking_cost)
+        )
         for batch in args.batches:
             factors = jnp.linspace(1.0, 1.3, batch, dtype=dtype)
             params = jax.vmap(lambda f: scale_params(nom, f))(factors)
@@ -298,6 +306,12 @@ def run(args) -> dict:
                 }
                 row["open_loop_ratio_to_mujoco"] = row["open_loop_steps_per_s"] / mujoco_rate
                 row["closed_loop_ratio_to_mujoco"] = row["closed_loop_steps_per_s"] / mujoco_rate
+                if closed_ideal is not None:
+                    _, t_ideal = _timed(closed_ideal, params_placed, repeats=repeats)
+                    row["ideal_closed_loop_steps_per_s"] = batch * args.steps / t_ideal
+                    row["closed_loop_over_ideal"] = t_ideal / t_closed
+                    print(f"         ideal loop {row['ideal_closed_loop_steps_per_s']:9.3g} steps/s: the "
+                          f"{realism.name} loop runs at {row['closed_loop_over_ideal']:.2f}x its rate", flush=True)  # fmt: skip
                 rows.append(row)
                 print(
                     f"{dtype_name:8s} batch {batch:5d} on {devices} device(s): open loop {row['open_loop_steps_per_s']:9.3g} "

@@ -49,6 +49,7 @@ from rise_jax.loop.realism import realism_for_key
 from rise_jax.references import Scenario
 from rise_jax.rollout import OK, make_rollout
 
+
 # vmap axes of (z or gains, nominal, draw params, scenario, key): the reference is shared,
 # or (a scenario family) drawn per draw too.
 def _axes(per_draw_reference: bool):

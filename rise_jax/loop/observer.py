@@ -60,18 +60,13 @@ def make_observer(model, realism, period: float, noise_q: float = 0.0, noise_qd:
         """o(r) = p_c - p of the nominal model, (3,)."""
         return system_com(model, nominal, jnp.concatenate([jnp.zeros(3, r.dtype), r]))
 
-    def to_com(nominal, q, qd):
-        r, r_dot = q[3:], qd[3:]
-        o, o_dot = jax.jvp(lambda x: offset(nominal, x), (r,), (r_dot,))
-        return q.at[:3].add(o), qd.at[:3].add(o_dot)
-
-    def from_com(nominal, q, qd):
-        r, r_dot = q[3:], qd[3:]
-        o, o_dot = jax.jvp(lambda x: offset(nominal, x), (r,), (r_dot,))
-        return q.at[:3].add(-o), qd.at[:3].add(-o_dot)
+    def shift(nominal, q, qd, sign):
+        """(q, qd) with the position and its rate moved by sign x (o(r), o'(r) r')."""
+        o, o_dot = jax.jvp(lambda x: offset(nominal, x), (q[3:],), (qd[3:],))
+        return q.at[:3].add(sign * o), qd.at[:3].add(sign * o_dot)
 
     def init(params, nominal, q, qd):
-        q_e, qd_e = to_com(nominal, q, qd) if about_com else (q, qd)
+        q_e, qd_e = shift(nominal, q, qd, 1.0) if about_com else (q, qd)
         return sensor.init(params.sensor, q, qd), estimator.init(params.estimator, params.sensor, q_e, qd_e)
 
     def step(params, nominal, state, q, qd, k, key):
@@ -82,7 +77,7 @@ def make_observer(model, realism, period: float, noise_q: float = 0.0, noise_qd:
             measurement = measurement._replace(position=measurement.position + offset(nominal, r))
         q_hat, qd_hat, estimator_state = estimator.step(params.estimator, params.sensor, estimator_state, measurement)
         if about_com:
-            q_hat, qd_hat = from_com(nominal, q_hat, qd_hat)
+            q_hat, qd_hat = shift(nominal, q_hat, qd_hat, -1.0)
         return q_hat, qd_hat, (sensor_state, estimator_state)
 
     return Observer(init, step, True)

@@ -20,7 +20,6 @@ import jax.numpy as jnp
 from rise_jax.dynamics import plant_accelerations
 
 
-
 def make_plant_step(model, dt: float, substeps: int) -> Callable:
     """``step(true_params, q, qd, stage_input, t, disturbance) -> (q, qd)`` over one control period.
 

@@ -1,4 +1,4 @@
-"""The loop's seams: the ideal profile is the pre-seam loop bit for bit; rotor lag and
+"""The loop's parts: the ideal profile gives the reference loop's bits; rotor lag and
 instantaneous rotors against analytic and ideal references; realism profiles."""
 
 import json
@@ -25,9 +25,11 @@ DATA = __import__("pathlib").Path(__file__).parent / "data"
 
 @pytest.mark.parametrize("case", ["rise", "dob", "asmc"])
 def test_ideal_profile_reproduces_the_reference_loop_bit_for_bit(paper, case):
-    """tests/data/ideal_loop_reference.json holds the metrics (float.hex) of the loop as it
-    was before it was split into parts; the ideal profile must give the same bits,
-    with the shipped ideal.toml and with the built-in default alike."""
+    """tests/data/ideal_loop_reference.json holds the metrics (float.hex) of the paper's
+    plant under three controllers (perfect sensing, the [T; tau] actuator, white noise and
+    saturation in two cases); the ideal profile must give the same bits, with the shipped
+    ideal.toml and with the built-in default alike, so no change to the loop's parts moves
+    the ideal path's arithmetic unnoticed."""
     model, nominal = paper
     ref = json.loads((DATA / "ideal_loop_reference.json").read_text())[case]
     for realism in (IDEAL, load_realism("ideal")):

@@ -166,40 +166,55 @@ def initial_state(model, params, scenario, t0=0.0):
     return q, qd
 
 
-def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
-    """Build ``run(true_params, nominal_params, gains, scenario, key=None, sign_eps=None, realism=None) -> RolloutResult``.
+class LoopState(NamedTuple):
+    """What one control period carries forward: the true plant and every part's own state."""
 
-    Not jitted (jit or vmap it at the call site). One control period composes the loop's
-    parts, each a pure function over its own state:
+    q: jnp.ndarray  # (6 + n,) true generalised coordinates
+    qd: jnp.ndarray  # (6 + n,)
+    controller: object  # the controller's state (RISE: e2(0), its integral, the command filter)
+    observer: object  # sensor holds and latency buffers, the estimator's filters
+    actuator: object  # rotor thrusts and joint torques (the lagged ones)
+
+
+class PeriodLog(NamedTuple):
+    """What one control period computed on the way (for the metrics and the trajectory)."""
+
+    t: jnp.ndarray  # () s
+    q_seen: jnp.ndarray  # (6 + n,) the observer's output, what the controller was given
+    qd_seen: jnp.ndarray
+    u: jnp.ndarray  # (4 + n,) the commanded input
+    setpoint: object  # the actuator's setpoints (rise_jax.loop.actuators.Setpoint)
+    control: object  # the controller's log (q_f_desired, com_estimate, ...)
+
+
+class ClosedLoop(NamedTuple):
+    """One rollout's loop: its initial state and the map of one control period."""
+
+    state: LoopState  # at t = 0
+    period: object  # period(state, k) -> (next state, PeriodLog)
+    hover: jnp.ndarray  # (4 + n,) the nominal hover input [m_hat_L g; 0]
+
+
+def make_closed_loop(model, controller: str, settings: SimSettings = SimSettings()):
+    """Build ``start(true_params, nominal_params, gains, scenario, key=None, sign_eps=None, realism_params=None) -> ClosedLoop``.
+
+    One control period composes the loop's parts, each a pure function over its own state:
 
         true state -> observer (sensor, estimator) -> controller -> actuator -> plant (RK4)
 
-    with the metrics accumulated beside them (:mod:`rise_jax.loop.accumulate`). The parts
-    come from ``settings.realism`` (:mod:`rise_jax.loop.realism`); the ideal profile is
-    perfect sensing and the ideal [T; tau] actuator (clipped to the model's [limits] when
-    ``settings.saturate``).
-
-    ``key`` seeds the measurement noise (required when the observer draws noise).
-    ``sign_eps``, when given, is the smooth sign's width in place of
-    ``settings.control.sign_eps`` (``control.sign`` must be "smooth"); it may be traced, so
-    a tuner anneals it without recompiling. ``realism`` is the profile's numbers for this
-    rollout (:class:`rise_jax.loop.realism.RealismParams`, e.g. one draw of
-    :func:`rise_jax.loop.realism.sample_realism`); None: the profile's nominal numbers.
+    The parts come from ``settings.realism`` (:mod:`rise_jax.loop.realism`). The rollout
+    scans ``period`` over the horizon; the sampled-loop analysis
+    (:mod:`rise_jax.sampled_loop`) differentiates it with respect to the state.
+    Arguments as :func:`make_rollout`'s ``run``.
     """
     base_ctrl = make_controller(controller, model, settings.controller_settings)
-    period = settings.control_period
-    n_steps = settings.n_steps
-    final_start = settings.duration - settings.final_window
-    n = model.n_joints
+    period_s = settings.control_period
     realism = settings.realism
-    observer = make_observer(model, realism, period, settings.noise_q, settings.noise_qd)
+    observer = make_observer(model, realism, period_s, settings.noise_q, settings.noise_qd)
     actuator = realism.actuator(model, clip=settings.saturate)
     plant_step = make_plant_step(model, settings.dt, settings.control_every)
-    chunk = settings.checkpoint_every or n_steps
-    n_chunks = -(-n_steps // chunk)  # padded steps beyond n_steps are no-ops
-    rotors = actuator.rotors
 
-    def run(true_params, nominal_params, gains, scenario, key=None, sign_eps=None, realism_params=None):
+    def start(true_params, nominal_params, gains, scenario, key=None, sign_eps=None, realism_params=None):
         check_inputs(model, controller, gains, scenario)
         ctrl = base_ctrl.with_sign_eps(sign_eps)
         dtype = true_params.base_mass.dtype
@@ -209,32 +224,78 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
         q0, qd0 = initial_state(model, true_params, scenario)
         cstate0 = ctrl.init(gains, nominal_params, jnp.zeros((), dtype), q0, qd0, scenario.reference)
         hover = jnp.zeros(model.n_inputs, dtype).at[0].set(nominal_params.total_mass * model.gravity)
+        # The vehicle starts in steady flight: its actuators at the hover command's setpoints.
+        astate0 = actuator.init(rparams.actuator, actuator.setpoint(rparams.actuator, hover))
+        ostate0 = observer.init(rparams, nominal_params, q0, qd0)
+
+        def period(state: LoopState, k):
+            q, qd = state.q, state.qd
+            t = k.astype(dtype) * period_s
+            q_seen, qd_seen, ostate_next = observer.step(rparams, nominal_params, state.observer, q, qd, k, key)
+            u, cstate_next, log = ctrl.step(gains, nominal_params, state.controller, t, q_seen, qd_seen,
+                                            scenario.reference)  # fmt: skip
+            setpoint = actuator.setpoint(rparams.actuator, u)
+            if actuator.ideal:
+                u_applied = jnp.concatenate([setpoint.delivered, setpoint.joint_torque])
+                stage_input = lambda s, qq, vv: (u_applied, None)  # noqa: E731
+            else:
+                stage_input = lambda s, qq, vv: actuator.plant_input(rparams.actuator, state.actuator, setpoint, s, qq, vv)  # noqa: E731
+            q_next, qd_next = plant_step(true_params, q, qd, stage_input, t, scenario.disturbance)
+            astate_next = actuator.advance(rparams.actuator, state.actuator, setpoint, period_s)
+            return LoopState(q_next, qd_next, cstate_next, ostate_next, astate_next), PeriodLog(
+                t, q_seen, qd_seen, u, setpoint, log)
+
+        return ClosedLoop(LoopState(q0, qd0, cstate0, ostate0, astate0), period, hover)
+
+    return start
+
+
+def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
+    """Build ``run(true_params, nominal_params, gains, scenario, key=None, sign_eps=None, realism=None) -> RolloutResult``.
+
+    Not jitted (jit or vmap it at the call site). Each control period is
+    :func:`make_closed_loop`'s map, with the metrics accumulated beside it
+    (:mod:`rise_jax.loop.accumulate`) and failures detected after it. The parts come from
+    ``settings.realism`` (:mod:`rise_jax.loop.realism`); the ideal profile is perfect
+    sensing and the ideal [T; tau] actuator (clipped to the model's [limits] when
+    ``settings.saturate``).
+
+    ``key`` seeds the measurement noise (required when the observer draws noise).
+    ``sign_eps``, when given, is the smooth sign's width in place of
+    ``settings.control.sign_eps`` (``control.sign`` must be "smooth"); it may be traced, so
+    a tuner anneals it without recompiling. ``realism`` is the profile's numbers for this
+    rollout (:class:`rise_jax.loop.realism.RealismParams`, e.g. one draw of
+    :func:`rise_jax.loop.realism.sample_realism`); None: the profile's nominal numbers.
+    """
+    start = make_closed_loop(model, controller, settings)
+    period = settings.control_period
+    n_steps = settings.n_steps
+    final_start = settings.duration - settings.final_window
+    n = model.n_joints
+    chunk = settings.checkpoint_every or n_steps
+    n_chunks = -(-n_steps // chunk)  # padded steps beyond n_steps are no-ops
+    actuator = settings.realism.actuator(model, clip=settings.saturate)  # its rotors, for the metrics
+    rotors = actuator.rotors
+
+    def run(true_params, nominal_params, gains, scenario, key=None, sign_eps=None, realism_params=None):
+        loop = start(true_params, nominal_params, gains, scenario, key, sign_eps, realism_params)
+        dtype = true_params.base_mass.dtype
+        hover = loop.hover
         judge = Judge(
             lower=jnp.asarray(model.input_lower), upper=jnp.asarray(model.input_upper), hover=hover,
             thrust_margin=settings.thrust_margin * hover[0], tilt_margin=settings.tilt_margin,
             rotor_min=jnp.asarray(rotors.thrust_min if rotors else [], dtype),
             rotor_max=jnp.asarray(rotors.thrust_max if rotors else [], dtype),
         )  # fmt: skip
-        # The vehicle starts in steady flight: its actuators at the hover command's setpoints.
-        astate0 = actuator.init(rparams.actuator, actuator.setpoint(rparams.actuator, hover))
-        ostate0 = observer.init(rparams, nominal_params, q0, qd0)
         bound = settings.max_position_error
-        carry0 = (q0, qd0, cstate0, ostate0, astate0, jnp.int32(OK), jnp.int32(-1),
-                  initial_sums(n, actuator.n_rotors, dtype))  # fmt: skip
+        carry0 = (loop.state, jnp.int32(OK), jnp.int32(-1), initial_sums(n, actuator.n_rotors, dtype))
 
         def body(carry, k):
-            q, qd, cstate, ostate, astate, status, fail_step, sums = carry
-            t = k.astype(dtype) * period
-            q_seen, qd_seen, ostate_next = observer.step(rparams, nominal_params, ostate, q, qd, k, key)
-            u, cstate_next, log = ctrl.step(gains, nominal_params, cstate, t, q_seen, qd_seen, scenario.reference)
-            setpoint = actuator.setpoint(rparams.actuator, u)
-            if actuator.ideal:
-                u_applied = jnp.concatenate([setpoint.delivered, setpoint.joint_torque])
-                stage_input = lambda s, qq, vv: (u_applied, None)  # noqa: E731
-            else:
-                stage_input = lambda s, qq, vv: actuator.plant_input(rparams.actuator, astate, setpoint, s, qq, vv)  # noqa: E731
-            q_next, qd_next = plant_step(true_params, q, qd, stage_input, t, scenario.disturbance)
-            astate_next = actuator.advance(rparams.actuator, astate, setpoint, period)
+            state, status, fail_step, sums = carry
+            q = state.q
+            next_state, out = loop.period(state, k)
+            t, u, setpoint, log = out.t, out.u, out.setpoint, out.control
+            q_next, qd_next = next_state.q, next_state.qd
 
             # Errors at this step (state before integration, the input computed from it).
             com = system_com(model, true_params, q)
@@ -257,16 +318,14 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             undelivered = u[:4] - setpoint.delivered if rotors else jnp.zeros(4, dtype)
             signals = StepSignals(u, err, err_hat, q[3:5], setpoint.rotor_thrust, undelivered)
             sums = accumulate(sums, signals, judge, ok, live, final)
-            keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(live, a, b), new, old)  # noqa: E731
-            q_out, qd_out = keep(q_next, q), keep(qd_next, qd)
-            cstate_out, ostate_out, astate_out = keep(cstate_next, cstate), keep(ostate_next, ostate), keep(astate_next, astate)
+            state_out = jax.tree.map(lambda a, b: jnp.where(live, a, b), next_state, state)
             status = jnp.where(failing, new_status, status)
             fail_step = jnp.where(failing, k, fail_step)
             record = None
             if settings.record:
-                record = Trajectory(t, q, qd, u, com, com_d, log.q_f_desired, log.com_estimate, tool, tool_d,
-                                    q_seen, qd_seen, astate.rotor_thrust, setpoint.rotor_thrust)  # fmt: skip
-            return (q_out, qd_out, cstate_out, ostate_out, astate_out, status, fail_step, sums), record
+                record = Trajectory(t, q, state.qd, u, com, com_d, log.q_f_desired, log.com_estimate, tool, tool_d,
+                                    out.q_seen, out.qd_seen, state.actuator.rotor_thrust, setpoint.rotor_thrust)  # fmt: skip
+            return (state_out, status, fail_step, sums), record
 
         if settings.remat_step:
             body = jax.checkpoint(body)

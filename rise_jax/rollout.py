@@ -195,7 +195,7 @@ class ClosedLoop(NamedTuple):
     hover: jnp.ndarray  # (4 + n,) the nominal hover input [m_hat_L g; 0]
 
 
-def make_closed_loop(model, controller: str, settings: SimSettings = SimSettings()):
+def make_closed_loop(model, controller: str, settings: SimSettings = SimSettings(), forward_mode: bool = False):
     """Build ``start(true_params, nominal_params, gains, scenario, key=None, sign_eps=None, realism_params=None) -> ClosedLoop``.
 
     One control period composes the loop's parts, each a pure function over its own state:
@@ -205,14 +205,15 @@ def make_closed_loop(model, controller: str, settings: SimSettings = SimSettings
     The parts come from ``settings.realism`` (:mod:`rise_jax.loop.realism`). The rollout
     scans ``period`` over the horizon; the sampled-loop analysis
     (:mod:`rise_jax.sampled_loop`) differentiates it with respect to the state.
-    Arguments as :func:`make_rollout`'s ``run``.
+    Arguments as :func:`make_rollout`'s ``run``. ``forward_mode``: a plant that forward-mode
+    autodiff can differentiate (:func:`rise_jax.loop.plant.make_plant_step`).
     """
     base_ctrl = make_controller(controller, model, settings.controller_settings)
     period_s = settings.control_period
     realism = settings.realism
     observer = make_observer(model, realism, period_s, settings.noise_q, settings.noise_qd)
     actuator = realism.actuator(model, clip=settings.saturate)
-    plant_step = make_plant_step(model, settings.dt, settings.control_every)
+    plant_step = make_plant_step(model, settings.dt, settings.control_every, forward_mode)
 
     def start(true_params, nominal_params, gains, scenario, key=None, sign_eps=None, realism_params=None):
         check_inputs(model, controller, gains, scenario)

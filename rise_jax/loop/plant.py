@@ -17,15 +17,18 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from rise_jax.dynamics import plant_accelerations
+from rise_jax.dynamics import forward_dynamics, plant_accelerations
 
 
-def make_plant_step(model, dt: float, substeps: int) -> Callable:
+def make_plant_step(model, dt: float, substeps: int, forward_mode: bool = False) -> Callable:
     """``step(true_params, q, qd, stage_input, t, disturbance) -> (q, qd)`` over one control period.
 
     ``stage_input(s, q, qd) -> (u, extra)`` is the input of eq. (1) ``s`` seconds into the
     period and an extra generalised force (None: none); ``disturbance(t)`` is Delta.
+    ``forward_mode``: the plain forward dynamics, which forward-mode autodiff (jvp,
+    jacfwd) can differentiate, in place of the one with the reverse-mode rule of its own.
     """
+    accelerations = forward_dynamics if forward_mode else plant_accelerations
     stage_offset = jnp.asarray([0.0, 0.5, 0.5, 1.0])  # c_i of RK4
     stage_weight = jnp.asarray([1.0, 2.0, 2.0, 1.0]) / 6.0  # b_i
 
@@ -37,7 +40,7 @@ def make_plant_step(model, dt: float, substeps: int) -> Callable:
             u, extra = stage_input(elapsed, qq, vv)
             delta = disturbance(tau)
             delta = delta if extra is None else delta + extra
-            return jnp.concatenate([vv, plant_accelerations(model, true_params, qq, vv, u, delta)])
+            return jnp.concatenate([vv, accelerations(model, true_params, qq, vv, u, delta)])
 
         def stage(j, carry):
             x, x_next, k_prev = carry

@@ -1,0 +1,81 @@
+"""The sampled loop's eigenvalues predict what the rollout does, and their gradient is the finite difference's."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rise_jax
+from rise_jax.loop.realism import Realism, load_realism
+from rise_jax.references import paper_scenario
+from rise_jax.rollout import OK, SimSettings, make_rollout
+from rise_jax.sampled_loop import analysis_window, make_loop_spectrum
+
+
+def _lagging(tau_up, tau_down):
+    return Realism(name=f"hex lag {tau_up}/{tau_down}", rotors="hex_x", time_constants=(tau_up, tau_down))
+
+
+def _spectrum_and_status(model, nominal, realism, duration=4.0):
+    settings = SimSettings(duration=duration, record=False, realism=realism)
+    gains = rise_jax.default_gains("rise", model, nominal)
+    scenario = paper_scenario(2, model.n_joints)
+    key = jax.random.key(0)
+    spectrum = jax.jit(make_loop_spectrum(model, "rise", settings))(nominal, nominal, gains, scenario, key)
+    metrics = jax.jit(make_rollout(model, "rise", settings))(nominal, nominal, gains, scenario, key).metrics
+    return spectrum, int(metrics.status)
+
+
+def test_ideal_plant_is_stable_with_one_period_window(paper):
+    model, nominal = paper
+    spectrum, status = _spectrum_and_status(model, nominal, Realism(), duration=1.0)
+    assert int(spectrum.window) == 1
+    assert float(spectrum.growth_rate) < 0 and float(spectrum.radius) < 1
+    assert status == OK
+    # e2(0) carries itself: its structural eigenvalue 1 is left out, so no |lambda| is 1 to rounding.
+    assert float(jnp.max(jnp.abs(spectrum.eigenvalues))) < 1 - 1e-7
+
+
+@pytest.mark.parametrize(
+    "lag, flies",
+    [((0.010, 0.020), True), ((0.040, 0.040), False)],
+    ids=["10-20ms-flies", "40ms-falls"],
+)
+def test_motor_lag_growth_rate_predicts_the_rollout(paper, lag, flies):
+    """Table I on the paper's vehicle with hexarotor motor lag: the growth rate's sign says
+    whether the rollout survives (10/20 ms flies, 40/40 ms loses attitude within 4 s)."""
+    model, nominal = paper
+    spectrum, status = _spectrum_and_status(model, nominal, _lagging(*lag))
+    assert (float(spectrum.growth_rate) < 0) == flies, float(spectrum.growth_rate)
+    assert (status == OK) == flies
+
+
+def test_window_covers_three_samples_of_the_slowest_sensor(paper):
+    model, _ = paper
+    lab = load_realism("lab")  # motion capture at 120 Hz, the control loop at 1 kHz
+    assert analysis_window(model, SimSettings(realism=lab)) == 25
+    assert analysis_window(model, SimSettings(realism=Realism())) == 1
+    with pytest.raises(ValueError, match="positive number of control periods"):
+        make_loop_spectrum(model, "rise", SimSettings(), window=0)
+
+
+@pytest.mark.slow
+def test_growth_rate_gradient_matches_finite_differences(paper):
+    """d sigma / d log(attitude K_fd) by autodiff (through the eigenvalues of a forward-mode
+    Jacobian) against central differences, on the 20/40 ms lagging hexarotor."""
+    model, nominal = paper
+    settings = SimSettings(duration=1.0, record=False, realism=_lagging(0.02, 0.04))
+    gains = rise_jax.default_gains("rise", model, nominal)
+    scenario = paper_scenario(2, model.n_joints)
+    spectrum = make_loop_spectrum(model, "rise", settings)
+    mask = jnp.zeros(4 + model.n_joints).at[1:4].set(1.0)
+
+    def growth(s):
+        g = dict(gains, K_fd=gains["K_fd"] * jnp.exp(s * mask))
+        return spectrum(nominal, nominal, g, scenario).growth_rate
+
+    value_and_grad = jax.jit(jax.value_and_grad(growth))
+    _, grad = value_and_grad(0.0)
+    h = 1e-4
+    fd = (float(jax.jit(growth)(h)) - float(jax.jit(growth)(-h))) / (2 * h)
+    np.testing.assert_allclose(float(grad), fd, rtol=1e-4)

@@ -42,6 +42,30 @@ def clopper_pearson(successes: int, trials: int, confidence: float = 0.95) -> tu
     return low, high
 
 
+def success_lower_bound(successes: int, trials: int, confidence: float = 0.95) -> float:
+    """One-sided exact (Clopper-Pearson) lower confidence bound of a success rate.
+
+    low = Beta^{-1}(alpha; k, n - k + 1) with alpha = 1 - confidence (0 when k = 0): the
+    rate p at which P(X >= k | p) = alpha. With no failure it is alpha^(1/n): 3000 clean
+    draws bound the success rate below by 99.90 % at 95 % confidence.
+    """
+    k, n = int(successes), int(trials)
+    if k != successes or n != trials or n < 1 or not 0 <= k <= n:
+        raise ValueError(f"need integers 0 <= successes <= trials, trials >= 1; got {successes!r} of {trials!r}")
+    alpha = 1.0 - _check_confidence(confidence)
+    return 0.0 if k == 0 else float(betaincinv(k, n - k + 1, alpha))
+
+
+def failures_allowed(trials: int, target: float, confidence: float = 0.95) -> int:
+    """The most failures in ``trials`` draws whose one-sided lower bound still reaches ``target`` (-1: none does)."""
+    allowed = -1
+    for failures in range(trials + 1):
+        if success_lower_bound(trials - failures, trials, confidence) < target:
+            break
+        allowed = failures
+    return allowed
+
+
 def proportion(successes: int, trials: int, confidence: float = 0.95) -> dict:
     """``{"successes", "trials", "rate", "ci": [low, high], "confidence"}`` (Clopper-Pearson)."""
     low, high = clopper_pearson(successes, trials, confidence)

@@ -23,10 +23,12 @@ from rise_jax.control_rate import CONTROL_RATE_LIMIT
 from rise_jax.gains import save_gains, theorem2_violations
 from rise_jax.output_files import write_figure, write_json
 from rise_jax.scenario_family import default_family, load_family
+from rise_jax.statistics import failures_allowed, success_lower_bound
 from tuning.lemma2 import lemma2_floors
 from tuning.loss import LossConfig
 from tuning.optimize import Problem, RunFiles, TuneConfig, Tuner, run_tuning, training_draw_set
 from tuning.parametrize import GainParametrization, parse_bounds
+from tuning.validate import validate_and_back_off
 
 
 class _DeprecatedAlias(argparse.Action):
@@ -85,6 +87,12 @@ def add_arguments(p) -> None:
                    "(rise_jax.control_rate; 2 is the sampled loop's stability edge)")  # fmt: skip
     p.add_argument("--rate-weight", type=common.nonnegative_float, default=1.0,
                    help="weight of the control-rate penalty (0: off, and no restoration)")  # fmt: skip
+    p.add_argument("--stability-weight", type=common.nonnegative_float, default=None,
+                   help="weight of the sampled-loop term: the growth rate of the closed loop's slowest mode on each "
+                   "training draw's vehicle, above --stability-limit (rise_jax.sampled_loop; default 0.1 under a "
+                   "--realism profile, 0 on the ideal plant, where the control-rate term covers the one-period map)")
+    p.add_argument("--stability-limit", type=float, default=0.0,
+                   help="1/s: the slowest mode must decay at least this fast (0: decay; -0.5: with margin)")  # fmt: skip
     p.add_argument("--freeze", default="", help="comma-separated gain names kept fixed")
     p.add_argument("--bound", action="append", default=[], help="NAME=LOWER:UPPER (repeatable)")
     p.add_argument("--enforce-theorem2", action="store_true", help="keep 2*Lambda_2 > 1 (RISE)")
@@ -93,6 +101,12 @@ def add_arguments(p) -> None:
     p.add_argument("--no-saturation", action="store_true", help="do not clip inputs to the model's [limits]")
     p.add_argument("--noise-q", type=common.nonnegative_float, default=0.0, help="measurement noise std on q")
     p.add_argument("--noise-qd", type=common.nonnegative_float, default=0.0, help="measurement noise std on qd")
+    p.add_argument("--validate-draws", type=common.nonnegative_int, default=0,
+                   help="after tuning, fly the gains on this many fresh draws (none used in training or held-out) "
+                   "and back off towards the initial gains until --target-success is shown (0: no validation)")
+    p.add_argument("--target-success", type=common.unit_interval, default=0.99,
+                   help="success rate the validation must show: its one-sided 95 %% Clopper-Pearson lower bound "
+                   "(0 failures in N draws bounds it by 0.05^(1/N))")  # fmt: skip
     p.add_argument("--popsize", type=common.positive_int, default=8, help="CMA-ES / TPE / random-search population")
     p.add_argument("--checkpoint-every", type=common.nonnegative_int, default=500,
                    help="control steps per jax.checkpoint chunk of the backward pass (0: none)")  # fmt: skip
@@ -108,6 +122,14 @@ def prepare(args):
     out = Path(args.out)
     if args.resume and not RunFiles.has_checkpoint(out):
         raise common.UsageError(f"--resume: no checkpoint in {out}; run once without --resume first")
+    if args.validate_draws and not 0 < args.target_success < 1:
+        raise common.UsageError(f"--target-success must be strictly between 0 and 1, got {args.target_success}")
+    if args.validate_draws and failures_allowed(args.validate_draws, args.target_success) < 0:
+        raise common.UsageError(
+            f"--validate-draws {args.validate_draws} cannot show --target-success {args.target_success}: even with "
+            f"no failure the 95 % lower bound is {success_lower_bound(args.validate_draws, args.validate_draws):.4%}; "
+            f"use at least {math.ceil(math.log(0.05) / math.log(args.target_success))} draws"
+        )
     if args.enforce_lemma2 and args.controller != "rise":
         raise common.UsageError(f"--enforce-lemma2 applies to the RISE controller only, not {args.controller}")
     model, nominal, scenario, duration = common.load_problem(args)
@@ -125,6 +147,7 @@ def prepare(args):
         effort_weight=args.effort_weight, cvar_alpha=args.cvar,
         margin_weight=args.margin_weight, failure_cost=args.failure_cost, position_error=args.position_error,
         rate_weight=args.rate_weight, rate_limit=args.rate_limit,
+        stability_weight=_stability_weight(args.stability_weight, settings), stability_limit=args.stability_limit,
     )  # fmt: skip
     config = common.usage(
         TuneConfig, method=args.method, iterations=args.iterations, draws=args.draws,
@@ -167,12 +190,22 @@ def prepare(args):
             common.say(f"stopped: best gains so far in {out / 'best_gains.json'}; continue with --resume")
             raise
         wall = time.perf_counter() - start
-        save_gains(out / "gains.json", args.controller, result["best_gains"])
+        final, validation = result["best_gains"], None
+        if args.validate_draws:
+            validation = validate_and_back_off(tuner, gains, final, args.validate_draws, args.target_success,
+                                               log=common.say)  # fmt: skip
+            final = validation.pop("gains")
+            if not validation["reached"]:
+                best = max((p["lower_bound"] or 0.0) for p in validation["points"])
+                common.say(f"no point on the line back to the initial gains shows a success rate of "
+                           f"{args.target_success:g} on {args.validate_draws} draws (best lower bound {best:.4%}); "
+                           f"gains.json holds the tuned gains")  # fmt: skip
+        save_gains(out / "gains.json", args.controller, final)
         report = {
             "controller": args.controller,
             "method": args.method,
             "initial": tuner.evaluate_heldout(gains),
-            "tuned": tuner.evaluate_heldout(result["best_gains"]),
+            "tuned": tuner.evaluate_heldout(final),
             "initial_projected": sorted(set(param.projected)),
             "initial_projected_entries": param.projected_entries,
             "best_iteration": int(result["best"]["iteration"]),
@@ -187,7 +220,9 @@ def prepare(args):
         if family is not None:
             report["family"] = args.family
             report["initial_on_scenario"] = tuner.evaluate_scenario(gains)
-            report["tuned_on_scenario"] = tuner.evaluate_scenario(result["best_gains"])
+            report["tuned_on_scenario"] = tuner.evaluate_scenario(final)
+        if validation is not None:
+            report["validation"] = validation
         if lemma2 is not None:
             projected = {k: v for k, v in param.projected_entries.items() if k in ("Lambda_u3", "Lambda_f3")}
             report["lemma2"] = dict(lemma2, projected=projected)
@@ -200,9 +235,23 @@ def prepare(args):
             f"{_mm(i, schema.HEADLINE)} -> {_mm(t, schema.HEADLINE)}, true {_mm(i, schema.TRUE_ERROR)} -> "
             f"{_mm(t, schema.TRUE_ERROR)}; {report['rollouts_used']} rollouts, {wall:.0f} s -> {out}"
         )
+        if validation is not None:
+            if not validation["reached"]:
+                return 1  # the run is complete, but it could not show the target: scripts can tell
+            chosen = validation["points"][-1]
+            print(f"validated: {chosen['successes']}/{chosen['trials']} fresh draws ok at a = {validation['fraction']:.2f} "
+                  f"of the way from the initial to the tuned gains; success rate >= {chosen['lower_bound']:.4%} "
+                  f"(one-sided 95 % Clopper-Pearson), target {args.target_success:g}")  # fmt: skip
         return 0
 
     return work
+
+
+def _stability_weight(given, settings) -> float:
+    """The sampled-loop term's weight: as given, else 0.1 on a vehicle with sensors or actuators, 0 on the ideal plant."""
+    if given is not None:
+        return given
+    return 0.0 if settings.realism.ideal else 0.1
 
 
 def _mm(report: dict, name: str) -> str:

@@ -11,6 +11,7 @@ failure-aware terms
     + w_s sum_i int v_i^2 dt        (safety margins, every draw)
     + failure_cost (1 - f)          (f: fraction of the horizon simulated before a failure)
     + w_r sum_j relu(c_j - c_max)^2 (control rate: c_j = h x velocity gain / inertia, at t = 0)
+    + w_g relu(sigma - sigma_max)^2 (sampled loop: sigma the growth rate of its slowest mode)
 
 where v = the rollout's normalised excursions past its safety margins (thrust below
 ``SimSettings.thrust_margin`` x hover, |roll|, |pitch| above ``tilt_margin``; 0 inside,
@@ -24,6 +25,14 @@ gains (it only ranks the draws). Per-draw gradients come from ``vmap(value_and_g
 a draw whose cost or gradient is not finite costs ``failure_cost`` and its gradient is
 dropped, so one divergent draw cannot poison the batch with NaNs. The batch loss is the
 mean over draws, or CVaR_alpha (mean of the worst alpha fraction).
+
+The sampled-loop term (rise_jax.sampled_loop, off unless ``stability_weight`` > 0) is the
+complete form of the control-rate term: sigma = ln rho(Phi) / (N h) from the eigenvalues
+of the closed loop's map over N control periods at the start of the scenario, on the
+draw's vehicle (its motor lag, sensors and estimator). A loop with sigma > 0 diverges from
+the start, and its rollout's gradient is dominated by the growing mode; the eigenvalues
+give a gradient back towards a stable loop from anywhere (it costs a second-order
+program: minutes to compile under a profile with sensors).
 
 The control-rate term (rise_jax.control_rate) keeps the sampled loop out of the regime
 where one control period overshoots a velocity error (c > 1) on the draw's true plant:
@@ -48,6 +57,7 @@ from rise_jax.control_rate import CONTROL_RATE_LIMIT, make_rate_factors, rate_ex
 from rise_jax.loop.realism import realism_for_key
 from rise_jax.references import Scenario
 from rise_jax.rollout import OK, make_rollout
+from rise_jax.sampled_loop import make_loop_spectrum
 
 
 # vmap axes of (z or gains, nominal, draw params, scenario, key): the reference is shared,
@@ -72,6 +82,8 @@ class LossConfig:
     position_error: str = "estimate"
     rate_weight: float = 1.0  # w_r per unit squared excess of the control-rate factor (0: off)
     rate_limit: float = CONTROL_RATE_LIMIT  # c_max: largest h x velocity gain / inertia allowed
+    stability_weight: float = 0.0  # w_g per (1/s)^2 of the sampled loop's growth rate above the limit (0: off)
+    stability_limit: float = 0.0  # sigma_max, 1/s: the slowest mode must decay at least this fast (0: decay)
 
     def __post_init__(self):
         if self.position_error not in ("estimate", "true"):
@@ -85,13 +97,15 @@ class LossConfig:
         named = [(f"position_weight[{i}]", w) for i, w in enumerate(position)] + [
             (name, getattr(self, name))
             for name in ("attitude_weight", "joint_weight", "effort_weight", "margin_weight", "failure_cost",
-                         "rate_weight")
+                         "rate_weight", "stability_weight")
         ]
         for name, value in named:
             if not _is_number(value) or not 0.0 <= value < math.inf:
                 raise ValueError(f"loss weights must be finite and >= 0: {name} is {value!r}")
         if not _is_number(self.rate_limit) or not 0.0 < self.rate_limit <= 2.0:
             raise ValueError(f"rate_limit must be in (0, 2] (2: the sampled loop's stability edge), got {self.rate_limit!r}")
+        if not _is_number(self.stability_limit) or not math.isfinite(self.stability_limit):
+            raise ValueError(f"stability_limit must be a finite number (1/s), got {self.stability_limit!r}")
 
 
 def _is_number(value) -> bool:
@@ -99,7 +113,8 @@ def _is_number(value) -> bool:
 
 
 def draw_cost(metrics, config: LossConfig, n_joints: int, rate_factors=None):
-    """Weighted cost of one rollout from its Metrics and control-rate factors (see module docstring)."""
+    """Weighted cost of one rollout from its Metrics and control-rate factors (see module
+    docstring; the sampled-loop term is :func:`stability_penalty`, in a program of its own)."""
     sq = metrics.integrated_squared_error  # CoM (3), base (3), attitude (3), joints (n)
     position = metrics.integrated_squared_com_estimate_error if config.position_error == "estimate" else sq[:3]
     weights = jnp.concatenate(
@@ -116,6 +131,11 @@ def draw_cost(metrics, config: LossConfig, n_joints: int, rate_factors=None):
     margin = config.margin_weight * jnp.sum(metrics.safety_violation)
     rate = 0.0 if rate_factors is None else config.rate_weight * rate_excess(rate_factors, config.rate_limit)
     return tracking + margin + rate + config.failure_cost * (1.0 - metrics.completed_fraction)
+
+
+def stability_penalty(growth_rate, config: LossConfig):
+    """w_g relu(sigma - sigma_max)^2: 0 while the sampled loop's slowest mode decays fast enough."""
+    return config.stability_weight * jax.nn.relu(growth_rate - config.stability_limit) ** 2
 
 
 def _guarded_cost(metrics, config: LossConfig, n_joints: int, rate_factors=None):
@@ -202,6 +222,32 @@ def make_batch_evaluation(model, controller: str, settings, config: LossConfig, 
         return batched(gains, nominal, draw_params, _batched_scenario(scenario, disturbances), keys)
 
     return jax.jit(evaluate)
+
+
+def make_batch_stability(model, controller: str, param, settings, config: LossConfig, per_draw_reference: bool = False):
+    """Jitted ``stability(z, nominal, draw_params, scenario, keys, eps=None) -> (penalty, d penalty / dz, sigma)``.
+
+    Per draw (B,), (B, P), (B,): the sampled-loop term w_g relu(sigma - sigma_max)^2 of the
+    module docstring on each draw's vehicle, its gradient, and the growth rate sigma. A
+    program of its own, beside the rollout's loss (the tuner adds the two): a second-order
+    program through the eigenvalues compiles in minutes, and kept apart from the rollout's
+    gradient it neither slows that one's compilation nor shares its draw sharding.
+    """
+    spectrum = make_loop_spectrum(model, controller, settings)
+
+    def penalty(z, nominal, params, scenario, key, eps):
+        vehicle = realism_for_key(settings.realism, model, params.base_mass.dtype, key)
+        sigma = spectrum(params, nominal, param.to_gains(z), scenario, key, sign_eps=eps, realism_params=vehicle).growth_rate
+        return stability_penalty(sigma, config), sigma
+
+    one = jax.value_and_grad(penalty, has_aux=True)
+
+    def per_draw(z, nominal, params, scenario, key, eps):
+        (value, sigma), grad = one(z, nominal, params, scenario, key, eps)
+        finite = jnp.isfinite(value) & jnp.all(jnp.isfinite(grad))
+        return jnp.where(finite, value, 0.0), jnp.where(finite, grad, 0.0), sigma
+
+    return jax.jit(jax.vmap(per_draw, in_axes=_axes(per_draw_reference) + (None,)))
 
 
 def make_batch_rate(model, controller: str, param, settings, per_draw_reference: bool = False):

@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import jax
 import numpy as np
-from jax.sharding import NamedSharding, PartitionSpec
+from jax.sharding import NamedSharding, PartitionSpec, SingleDeviceSharding
 
 from rise_jax import metrics as schema
 from rise_jax.control_rate import coordinate_names, make_rate_factors
@@ -25,7 +25,14 @@ from rise_jax.rollout import OK, STATUS_NAMES, SimSettings
 from rise_jax.scenario_family import ScenarioFamily, sample_scenarios
 from rise_jax.statistics import clopper_pearson
 from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
-from tuning.loss import LossConfig, aggregate, make_batch_evaluation, make_batch_loss, make_batch_rate
+from tuning.loss import (
+    LossConfig,
+    aggregate,
+    make_batch_evaluation,
+    make_batch_loss,
+    make_batch_rate,
+    make_batch_stability,
+)
 from tuning.parametrize import GainParametrization
 
 HELD_OUT_STREAM = 1_000_003  # fold_in offset: held-out draws never overlap training draws
@@ -142,13 +149,20 @@ class Tuner:
         self.sampler = make_batch_sampler(p.nominal, p.scenario.disturbance, p.uncertainty)
         family = p.family is not None
         self.loss_fn = make_batch_loss(p.model, p.controller, param, self.train_settings(), p.loss, family)
-        self.rate_fn = make_batch_rate(p.model, p.controller, param, self.train_settings(), family)
         eval_settings = replace(p.settings, record=False, control=replace(p.settings.control, sign="exact"))
+        self.rate_fn = make_batch_rate(p.model, p.controller, param, self.train_settings(), family)
+        self.stability_fn = None
+        if p.loss.stability_weight > 0:
+            self.stability_fn = make_batch_stability(p.model, p.controller, param, self.train_settings(), p.loss, family)
+            # The derivative-free methods score candidates with the exact sign, so their
+            # stability term is the exact sign's too.
+            self.stability_exact_fn = make_batch_stability(p.model, p.controller, param, eval_settings, p.loss, family)
         self.evaluate_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss, family)
         self.scenario_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss) if family else None
         rate_axes = (0, None, None, Scenario(reference=0 if family else None, disturbance=0))
         self.heldout_rate_fn = jax.jit(jax.vmap(make_rate_factors(p.model, p.controller, eval_settings), in_axes=rate_axes))
         self._replicated = NamedSharding(draw_mesh(), PartitionSpec())
+        self._single = SingleDeviceSharding(jax.devices()[0])
         self._called: set = set()  # (program, batch size) run so far; shared by with_config, like the functions
         self._set_streams()
         self.rollouts = 0
@@ -215,10 +229,28 @@ class Tuner:
         return _LossAtWidth(self.loss_fn, self.eps_value(iteration))
 
     def loss_and_grad(self, z, iteration: int):
-        """(loss, grad, BatchInfo) on iteration's training draws at iteration's width (counted in the budget)."""
+        """(loss, grad, BatchInfo) on iteration's training draws at iteration's width (counted in the budget);
+        with the sampled-loop term on, its mean over the draws is added to both."""
         draws, keys, scenario = self.training_draws(iteration)
         self.rollouts += self.config.draws
-        return self.batch_loss(z, draws.params, draws.disturbance, keys, iteration, scenario)
+        loss, grad, info = self.batch_loss(z, draws.params, draws.disturbance, keys, iteration, scenario)
+        if self.stability_fn is not None:
+            penalty, penalty_grad, _ = self.stability(z, iteration)
+            loss, grad = loss + np.mean(penalty), grad + jax.numpy.mean(penalty_grad, axis=0)
+        return loss, grad, info
+
+    def stability(self, z, iteration: int, exact: bool = False):
+        """(penalty (B,), d penalty / dz (B, P), growth rate (B,)) of the sampled-loop term on
+        iteration's training draws (no rollout, not counted in the budget)."""
+        draws, keys, scenario = self.training_draws(iteration)
+        scenario = scenario._replace(disturbance=draws.disturbance)
+        fn = self.stability_exact_fn if exact else self.stability_fn
+        eps = None if exact else self.eps_value(iteration)
+        # On one device: the eigenvalue program is small per draw, and XLA's partitioner
+        # compiles it far more slowly split over the draw mesh than whole.
+        inputs = jax.device_put((z, self.problem.nominal, draws.params, scenario, keys), self._single)
+        penalty, grad, growth = fn(*inputs, eps)
+        return np.asarray(penalty), self.place(grad), np.asarray(growth)
 
     def batch_loss(self, z, draw_params, disturbances, keys, iteration: int = 0, scenario=None):
         """The compiled loss on given draws (not counted in the budget), z placed as in the run."""
@@ -239,7 +271,10 @@ class Tuner:
         self.rollouts += self.config.draws
         p = self.problem
         costs, _ = self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys)
-        return float(aggregate(costs, p.loss)[0])
+        cost = float(aggregate(costs, p.loss)[0])
+        if self.stability_fn is not None:
+            cost += float(np.mean(self.stability(self.param.to_z(gains), iteration, exact=True)[0]))
+        return cost
 
     def evaluate_heldout(self, gains) -> dict:
         """Held-out report with the exact sign (not counted in the tuning budget): the
@@ -254,6 +289,18 @@ class Tuner:
         report["max_control_rate_factor"] = float(worst.max())
         report["max_control_rate_factor_at"] = coordinate_names(p.model.n_joints)[int(np.argmax(worst))]
         return report
+
+    def validation_status(self, gains, stream: int) -> np.ndarray:
+        """Status codes (heldout_draws,) of ``gains`` on one chunk of validation draws (a
+        stream nothing else uses; exact sign; not counted in the tuning budget)."""
+        draws, keys, scenario = self._draws(stream, self.config.heldout_draws)
+        p = self.problem
+        _, m = self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys)
+        return np.asarray(m.status)
+
+    @staticmethod
+    def status_counts(status) -> dict:
+        return {name: int(np.sum(np.asarray(status) == code)) for code, name in enumerate(STATUS_NAMES)}
 
     def evaluate_scenario(self, gains) -> dict | None:
         """With a family: the held-out plant draws on the problem's named scenario; else None."""

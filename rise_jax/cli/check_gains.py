@@ -1,8 +1,9 @@
 """``rise-jax check-gains``: Lemma 2 / Theorem 2 gain conditions for a scenario and uncertainty
-set, and the sampled loop's control-rate factors.
+set, the sampled loop's control-rate factors, and its eigenvalues on the vehicle.
 
 Writes check.json (per channel: gains, sups of |N_d| and |N_d'|, required Lambda_3,
-margin, pass/fail; per coordinate: the largest control-rate factor over the draws; and
+margin, pass/fail; per coordinate: the largest control-rate factor over the draws; the
+sampled loop's growth rate per draw under ``--realism`` (rise_jax.sampled_loop); and
 the settings) and nd.png (|N_d,i(t)| of each channel's worst draw against Lambda_3,i and
 the required bound), and prints both tables. Exit code 0 whether or not the conditions
 hold (it is a report); 2 on bad input. N_d depends only on the reference and the plant;
@@ -20,9 +21,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from rise_jax.cli import common
+from rise_jax.loop.realism import load_realism, realism_for_key
 from rise_jax.control_rate import CONTROL_RATE_LIMIT, coordinate_names, make_rate_factors
 from rise_jax.references import Scenario
 from rise_jax.rollout import SimSettings
+from rise_jax.sampled_loop import make_loop_spectrum
 from rise_jax.output_files import write_figure, write_json
 from rise_jax.theory import check_conditions, nd_for_draws
 from rise_jax.uncertainty import sample_draws
@@ -36,6 +39,7 @@ def add_arguments(p) -> None:
     p.add_argument("--dt", type=common.time_step, default=1e-3, help="plant RK4 step, s (the control-rate check)")
     p.add_argument("--control-every", type=common.positive_int, default=1,
                    help="plant steps per control period (the control-rate check)")  # fmt: skip
+    common.add_realism_flag(p)
     common.add_output_flags(p)
 
 
@@ -49,7 +53,9 @@ def prepare(args):
     period = args.dt * args.control_every
     if period > 0.1:
         raise common.UsageError(f"control period --dt x --control-every = {period:g} s is longer than 0.1 s")
-    settings = common.usage(SimSettings, duration=duration, dt=args.dt, control_every=args.control_every, record=False)
+    realism = common.usage(load_realism, args.realism)
+    settings = common.usage(SimSettings, duration=duration, dt=args.dt, control_every=args.control_every, record=False,
+                            realism=realism)  # fmt: skip
     n_times = int(duration / args.time_step) + 1
     if n_times > 1_000_000:
         raise common.UsageError(f"--time-step {args.time_step} gives {n_times} times; use a coarser grid")
@@ -69,6 +75,7 @@ def prepare(args):
         rate = jax.jit(jax.vmap(make_rate_factors(model, "rise", settings), in_axes=axes))
         batched = scenario._replace(disturbance=draws.disturbance)
         factors = np.max(np.asarray(rate(draws.params, nominal, gains, batched)), axis=0)
+        growth, window = sampled_loop_growth(model, settings, draws, nominal, gains, batched)
         names = coordinate_names(model.n_joints)
         doc = {
             "channels": [dict(c._asdict(), passed=c.passed) for c in checks],
@@ -81,6 +88,17 @@ def prepare(args):
                 "above_limit": [n for n, c in zip(names, factors) if c > CONTROL_RATE_LIMIT],
                 "definition": "c_j = -h dqdd_j/dqd_j at t = 0 (h: control period; velocity gain / true inertia "
                 "x h): above 1 one period overshoots a velocity error, above 2 the sampled loop chatters",
+            },
+            "sampled_loop": {
+                "realism": realism.name,
+                "period_s": settings.control_period,
+                "window_periods": window,
+                "growth_rate_per_draw": growth.tolist(),
+                "max_growth_rate": float(np.max(growth)),
+                "stable_draws": int(np.sum(growth < 0)),
+                "definition": "sigma = ln rho(Phi) / (N h): Phi the closed loop's Jacobian over N control periods "
+                "from t = 0 (plant, controller, observer and actuator states; rise_jax.sampled_loop); > 0: small "
+                "errors grow",
             },
             "gains_file": args.gains,
             "scenario": args.scenario,
@@ -98,11 +116,32 @@ def prepare(args):
         plot_nd(times, n_d, checks, out / "nd.png", title=f"scenario {args.scenario}, {spec.distribution} {spec.magnitude}")
         print(format_table(checks))
         print(format_rate_table(names, factors, settings.control_period))
+        print(format_growth(growth, realism.name, settings.control_period, window))
         print(f"{sum(c.passed for c in checks)}/{len(checks)} channels meet all conditions; {args.draws} draws, "
               f"{len(times)} times, {wall:.1f} s -> {out}")  # fmt: skip
         return 0
 
     return work
+
+
+def sampled_loop_growth(model, settings, draws, nominal, gains, batched):
+    """(growth rate per draw (B,), window): the sampled loop's slowest mode on each draw's vehicle."""
+    spectrum = make_loop_spectrum(model, "rise", settings)
+
+    def one(params, scenario, key):
+        vehicle = realism_for_key(settings.realism, model, params.base_mass.dtype, key)
+        return spectrum(params, nominal, gains, scenario, key, realism_params=vehicle)
+
+    axes = (0, Scenario(reference=None, disturbance=0), 0)
+    result = jax.jit(jax.vmap(one, in_axes=axes))(draws.params, batched, draws.noise_key)
+    return np.asarray(result.growth_rate), int(np.asarray(result.window).ravel()[0])
+
+
+def format_growth(growth, realism: str, period: float, window: int) -> str:
+    stable = int(np.sum(growth < 0))
+    verdict = "stable on every draw" if stable == len(growth) else f"UNSTABLE on {len(growth) - stable} draws"
+    return (f"sampled loop ({realism}, period {period:g} s, {window}-period window): slowest mode's growth rate "
+            f"max {np.max(growth):+.3g} /s, median {np.median(growth):+.3g} /s over {len(growth)} draws; {verdict}")
 
 
 def format_table(checks) -> str:

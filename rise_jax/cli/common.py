@@ -162,6 +162,10 @@ def add_rollout_flags(p: argparse.ArgumentParser) -> None:
         "--max-position-error", type=positive_or_inf, default=2.0,
         help="m: a CoM error norm above this ends the rollout with status tracking-lost (inf: no bound)",
     )  # fmt: skip
+    add_realism_flag(p)
+
+
+def add_realism_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--realism", default="ideal",
         help="the vehicle's sensors, estimator and actuators: ideal, lab, harsh, or a realism profile TOML file",

@@ -10,6 +10,10 @@ from rise_jax.loop.realism import Realism, load_realism
 from rise_jax.references import paper_scenario
 from rise_jax.rollout import OK, SimSettings, make_rollout
 from rise_jax.sampled_loop import analysis_window, make_loop_spectrum
+from rise_jax.uncertainty import UncertaintySpec
+from tuning.loss import LossConfig
+from tuning.optimize import Problem, TuneConfig, Tuner, restore_stability
+from tuning.parametrize import GainParametrization
 
 
 def _lagging(tau_up, tau_down):
@@ -79,3 +83,25 @@ def test_growth_rate_gradient_matches_finite_differences(paper):
     h = 1e-4
     fd = (float(jax.jit(growth)(h)) - float(jax.jit(growth)(-h))) / (2 * h)
     np.testing.assert_allclose(float(grad), fd, rtol=1e-4)
+
+
+@pytest.mark.slow
+def test_tuner_restores_a_diverging_loop_to_a_decaying_one(paper):
+    """Table I on the 40/40 ms lagging hexarotor diverges (sigma > 0 on every draw); the
+    tuner's restoration (tuning.optimize.restore_stability) moves the gains until the
+    slowest mode decays on every training draw, and the 4 s rollout then flies."""
+    model, nominal = paper
+    settings = SimSettings(duration=4.0, record=False, saturate=True, realism=_lagging(0.04, 0.04))
+    gains = rise_jax.default_gains("rise", model, nominal)
+    problem = Problem(model, nominal, paper_scenario(2, model.n_joints), "rise", gains, settings,
+                      UncertaintySpec(magnitude=0.1), LossConfig(stability_weight=0.1))  # fmt: skip
+    tuner = Tuner(problem, TuneConfig(draws=2, heldout_draws=2), GainParametrization("rise", gains))
+    z0 = tuner.param.initial_z
+    assert np.all(tuner.stability(z0, 0)[2] > 0)
+    z, steps = restore_stability(tuner, z0, 0)
+    sigma = tuner.stability(z, 0)[2]
+    assert 0 < steps <= 20 and np.all(sigma < 0), sigma
+    restored = tuner.param.to_gains(z)
+    metrics = jax.jit(make_rollout(model, "rise", settings))(nominal, nominal, restored, problem.scenario,
+                                                             jax.random.key(0)).metrics  # fmt: skip
+    assert int(metrics.status) == OK

@@ -75,6 +75,48 @@ def restore_control_rate(tuner: Tuner, z, iteration: int):
     return z, RESTORE_STEPS
 
 
+STABILITY_MARGIN = 0.5  # 1/s: restore the slowest mode's growth rate to this much below the limit
+
+
+def restore_stability(tuner: Tuner, z, iteration: int):
+    """(z, steps): z moved until the sampled loop's growth rate (rise_jax.sampled_loop) is
+    below ``LossConfig.stability_limit`` on every training draw of ``iteration``; unchanged
+    if it already is, or if the term is off.
+
+    The same projection as :func:`restore_control_rate`, for the same reason: a rollout of
+    a loop that diverges from the start has a gradient dominated by the growing mode. Each
+    step is the least-norm Newton step that brings the worst draw's growth rate to
+    STABILITY_MARGIN below the limit to first order, capped at a factor e per gain; the
+    growth rate is the largest of several modes' (piecewise smooth), so the steps repeat.
+    """
+    loss = tuner.problem.loss
+    if loss.stability_weight == 0:
+        return z, 0
+    for step in range(RESTORE_STEPS + 1):
+        _, grad, sigma = tuner.stability(z, iteration)
+        grad = np.asarray(grad, dtype=np.float64)
+        worst = int(np.argmax(sigma))
+        excess = float(sigma[worst]) - loss.stability_limit
+        if excess <= 0 or not np.isfinite(excess):
+            return z, step
+        # d penalty / dz = 2 w (sigma - limit) d sigma / dz on an active draw
+        dsigma = grad[worst] / (2.0 * loss.stability_weight * excess)
+        norm2 = float(dsigma @ dsigma)
+        if not norm2 > 0 or not np.isfinite(norm2):
+            return z, step  # no gain moves this mode (frozen or bounded): the penalty does the rest
+        dz = -(excess + STABILITY_MARGIN) * dsigma / norm2
+        dz *= min(1.0, RESTORE_MAX_STEP / max(np.max(np.abs(dz)), 1e-300))
+        z = tuner.place(jnp.asarray(np.asarray(z, dtype=np.float64) + dz, dtype=jnp.asarray(z).dtype))
+    return z, RESTORE_STEPS
+
+
+def restore_limits(tuner: Tuner, z, iteration: int):
+    """(z, control-rate steps, stability steps): :func:`restore_control_rate`, then :func:`restore_stability`."""
+    z, rate_steps = restore_control_rate(tuner, z, iteration)
+    z, stability_steps = restore_stability(tuner, z, iteration)
+    return z, rate_steps, stability_steps
+
+
 def moved_gains(param, before, after, rtol: float = 0.01) -> list[str]:
     """'NAME[i] old -> new' for every gain entry that differs by more than ``rtol``."""
     a, b = param.to_gains(jnp.asarray(before)), param.to_gains(jnp.asarray(after))
@@ -185,16 +227,22 @@ class _Run:
         )
 
     def restore_rate(self, z, iteration: int):
-        """The starting point moved onto the control-rate limit (:func:`restore_control_rate`), reported."""
-        if self.tuner.problem.loss.rate_weight == 0:
+        """The starting point moved onto the control-rate and stability limits (:func:`restore_limits`), reported."""
+        loss = self.tuner.problem.loss
+        if loss.rate_weight == 0 and loss.stability_weight == 0:
             return z
-        self._announce("control-rate check", self.tuner.config.draws)
-        restored, steps = restore_control_rate(self.tuner, z, iteration)
+        if loss.rate_weight:
+            self._announce("control-rate check", self.tuner.config.draws)
+        if loss.stability_weight:
+            self._announce("sampled-loop stability check", self.tuner.config.draws)
+        restored, rate_steps, stability_steps = restore_limits(self.tuner, z, iteration)
         self.files.write_start(self.tuner.param.to_gains(jnp.asarray(restored)))
-        if steps:
+        if rate_steps or stability_steps:
             moved = moved_gains(self.tuner.param, z, restored)
-            self.log(f"control-rate limit {self.tuner.problem.loss.rate_limit:g} restored in {steps} steps: "
-                     + (", ".join(moved) if moved else "no entry moved by more than 1 %"))  # fmt: skip
+            what = ([f"control-rate limit {loss.rate_limit:g} in {rate_steps} steps"] if rate_steps else []) + (
+                [f"sampled-loop growth rate below {loss.stability_limit:g} /s in {stability_steps} steps"]
+                if stability_steps else [])  # fmt: skip
+            self.log(f"restored {' and '.join(what)}: " + (", ".join(moved) if moved else "no entry moved by more than 1 %"))
         return restored
 
     def restore(self, state) -> tuple[int, list, dict]:
@@ -241,7 +289,7 @@ def _run_adam(run: _Run, state):
         loss, grad, _ = tuner.loss_and_grad(z, it)
         updates, opt_state = opt.update(grad, opt_state, z)
         updates = jax.tree.map(lambda u: step_scale * u, updates)
-        z, _ = restore_control_rate(tuner, tuner.place(optax.apply_updates(z, updates)), it + 1)
+        z = restore_limits(tuner, tuner.place(optax.apply_updates(z, updates)), it + 1)[0]
         held = math.nan
         if (it + 1) % config.eval_every == 0 or it == config.iterations - 1:
             held, best = run.improve(best, z, it)
@@ -251,7 +299,7 @@ def _run_adam(run: _Run, state):
                 step_scale *= 0.5
                 run.log(f"held-out cost {held:.4g} > {config.revert_factor:g} x best {best['cost']:.4g}: back to the "
                         f"best gains (iteration {best['iteration'] + 1}), step x {step_scale:g}")  # fmt: skip
-                z, _ = restore_control_rate(tuner, tuner.place(jnp.asarray(best["z"], dtype=z.dtype)), it + 1)
+                z = restore_limits(tuner, tuner.place(jnp.asarray(best["z"], dtype=z.dtype)), it + 1)[0]
                 opt_state = opt.init(z)
         arrays = {"z": z, **{f"opt_state_{i}": x for i, x in enumerate(jax.tree.leaves(opt_state))}}
         doc = {"step_scale": step_scale}

@@ -48,7 +48,9 @@ def test_tuned_gains_stay_inside_the_control_rate_limit(controller):
 
 def test_rise_tuned_keeps_theorem2_and_beats_table_i_on_a_short_horizon():
     """4 per-body draws, 3 s, saturation on, exact sign: every draw succeeds with both gain
-    sets, and the tuned controllable (estimated-CoM) error is under half of Table I's."""
+    sets, and the tuned controllable (estimated-CoM) error is under 0.3 x Table I's on every
+    draw (0.05-0.25 x). The criterion can fail: the gain set halfway between the two on
+    the log-gain line (0.24-0.46 x) must not meet it."""
     assert theorem2_violations("rise", {k: np.asarray(v) for k, v in _load("rise").items()}, 2) == []
     model, nominal, scenario, draws = _draws(4)
     run = jax.jit(jax.vmap(make_rollout(model, "rise", SimSettings(duration=3.0, saturate=True, record=False)),
@@ -58,7 +60,11 @@ def test_rise_tuned_keeps_theorem2_and_beats_table_i_on_a_short_horizon():
     tuned = run(draws.params, nominal, _load("rise"), batched).metrics
     assert np.all(np.asarray(table.status) == OK) and np.all(np.asarray(tuned.status) == OK)
     error = lambda m: np.linalg.norm(np.asarray(m.rms_com_estimate_error), axis=1)  # noqa: E731
-    assert np.all(error(tuned) < 0.5 * error(table)), (error(tuned), error(table))
+    assert np.all(error(tuned) < 0.3 * error(table)), error(tuned) / error(table)
+    table_gains, tuned_gains = rise_jax.default_gains("rise"), _load("rise")
+    halfway = {k: jnp.sqrt(jnp.asarray(table_gains[k], float) * tuned_gains[k]) for k in table_gains}
+    mixed = run(draws.params, nominal, halfway, batched).metrics
+    assert not np.all(error(mixed) < 0.3 * error(table)), error(mixed) / error(table)
 
 
 @pytest.mark.slow

@@ -34,8 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from experiments.tuning_comparison import add_tuning_arguments, build_problem, log, prepare_output
+from rise_jax.controllers import CONTROLLERS
 
-CONTROLLERS = ("rise", "dob", "asmc")
 TEST_SEED_OFFSET = 10_000  # the test set is the held-out stream of seed + this: disjoint from training and held-out
 TABLE_FIELDS = (
     "scenario", "controller", "initial_cost", "tuned_cost", "initial_success", "tuned_success",

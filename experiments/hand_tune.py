@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rise_jax.controllers import CONTROLLERS
+
 FACTORS = (0.5, 2.0, 4.0)
 
 
@@ -36,7 +38,7 @@ def main(argv=None) -> int:
 
     use_cpu_cores()  # one JAX device per core; before any JAX work
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--controller", choices=("rise", "dob", "asmc"), required=True)
+    parser.add_argument("--controller", choices=CONTROLLERS, required=True)
     parser.add_argument("--init", default=None, help="initial gains file (default: shipped)")
     parser.add_argument("--out", required=True)
     parser.add_argument("--duration", type=float, default=15.0)

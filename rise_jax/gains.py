@@ -18,30 +18,15 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from rise_jax.controllers import CONTROLLERS, gain_spec
+from rise_jax.controllers.spec import channel_names
 from rise_jax.dynamics import zero_pose_mass_diagonal
 from rise_jax.model import paper_model
 from rise_jax.output_files import write_text
 
-# Which channel group each gain belongs to: "u" (2), "f" (4 + n) or "scalar".
-GAIN_SPECS: dict[str, dict[str, str]] = {
-    "rise": {
-        "K_up": "u", "K_ud": "u", "K_u": "u", "rho_u": "scalar",
-        "Lambda_u1": "u", "Lambda_u2": "u", "Lambda_u3": "u",
-        "K_fp": "f", "K_fd": "f", "K_f": "f", "rho_f": "scalar",
-        "Lambda_f1": "f", "Lambda_f2": "f", "Lambda_f3": "f",
-    },
-    "dob": {
-        "K_up": "u", "K_ud": "u", "eps_u": "u", "limit_u": "u",
-        "K_fp": "f", "K_fd": "f", "eps_f": "f", "limit_f": "f",
-    },
-    "asmc": {
-        "Lambda_u": "u", "A_u": "u", "K_u": "u", "Gamma_u": "u",
-        "Lambda_f": "f", "A_f": "f", "K_f": "f", "Gamma_f": "f",
-    },
-}  # fmt: skip
-
-CONTROLLERS = tuple(GAIN_SPECS)
-DEFAULT_FILES = {"rise": "rise_table1.json", "dob": "dob.json", "asmc": "asmc.json"}
+# Derived from the controller modules' GAIN_SPECs (rise_jax.controllers.spec).
+GAIN_SPECS: dict[str, dict[str, str]] = {name: gain_spec(name).groups for name in CONTROLLERS}
+DEFAULT_FILES = {name: gain_spec(name).default_file for name in CONTROLLERS}
 PAPER_JOINTS = 2  # the shipped files are written for the paper's 2-joint arm
 
 
@@ -49,44 +34,39 @@ class GainsError(ValueError):
     """A gains file or dict that cannot be used; the message says what and how to fix it."""
 
 
-def channel_names(n_joints: int) -> dict[str, list[str]]:
-    return {
-        "u": ["x", "y"],
-        "f": ["z", "roll", "pitch", "yaw"] + [f"joint{i + 1}" for i in range(n_joints)],
-    }
-
-
 def validate_gains(controller: str, raw: dict, n_joints: int, source: str = "<gains>") -> dict:
     """Check names, lengths and positivity; return a dict of float64 numpy arrays."""
     if not isinstance(controller, str) or controller not in GAIN_SPECS:
         raise GainsError(f"{source}: unknown controller {controller!r}; choose one of {', '.join(CONTROLLERS)}")
-    spec = GAIN_SPECS[controller]
-    missing = [k for k in spec if k not in raw]
+    spec = gain_spec(controller)
+    missing = [k for k in spec.names if k not in raw]
     if missing:
         raise GainsError(f"{source}: {controller} gains missing entries: {', '.join(missing)}")
-    unknown = [k for k in raw if k not in spec and k != "controller"]
+    unknown = [k for k in raw if k not in spec.names and k != "controller"]
     if unknown:
         raise GainsError(f"{source}: unknown entries for {controller}: {', '.join(unknown)}")
-    sizes = {"u": 2, "f": 4 + n_joints}
     gains = {}
-    for name, group in spec.items():
+    for gain in spec.gains:
+        name = gain.name
         if not _numeric(raw[name]):
             raise GainsError(f"{source}: entry {name} must be numbers, got {raw[name]!r}")
         try:
             value = np.asarray(raw[name], dtype=np.float64)
         except (TypeError, ValueError):
             raise GainsError(f"{source}: entry {name} must be numbers, got {raw[name]!r}") from None
-        if group == "scalar":
+        shape = spec.shape(name, n_joints)
+        if gain.scalar:
             if value.ndim != 0:
                 raise GainsError(f"{source}: entry {name} must be a single number, got {raw[name]!r}")
-        elif value.shape != (sizes[group],):
+        elif value.shape != shape:
             raise GainsError(
-                f"{source}: entry {name} must have {sizes[group]} entries "
-                f"({', '.join(channel_names(n_joints)[group])}), got {value.size}; write gains for this model with "
-                f"`rise-jax gains --controller {controller} --model FILE --out gains.json`"
+                f"{source}: entry {name} must have {shape[0]} entries "
+                f"({', '.join(channel_names(n_joints)[gain.group])}), got {value.size}; write gains for this model "
+                f"with `rise-jax gains --controller {controller} --model FILE --out gains.json`"
             )
-        if not np.all(np.isfinite(value)) or np.any(value <= 0):
-            raise GainsError(f"{source}: entry {name} must be positive and finite, got {value.tolist()}")
+        if not np.all(np.isfinite(value)) or (gain.positive and np.any(value <= 0)):
+            what = "positive and finite" if gain.positive else "finite"
+            raise GainsError(f"{source}: entry {name} must be {what}, got {value.tolist()}")
         gains[name] = value
     return gains
 
@@ -103,7 +83,8 @@ def _numeric(value) -> bool:
 
 
 # Theorem 2 (section IV-B) needs 2 Lambda_2 > I: every diagonal entry of these gains above 1/2.
-THEOREM2_GAINS = ("Lambda_u2", "Lambda_f2")
+# The gains whose spec marks them ``theorem2``: RISE's Lambda_2 (the theorem is about RISE).
+THEOREM2_GAINS = tuple(name for controller in CONTROLLERS for name in gain_spec(controller).theorem2_gains)
 THEOREM2_LAMBDA2_BOUND = 0.5
 # Relative margin a tuner keeps above the bound, so rounding never lands an iterate on it.
 THEOREM2_MARGIN = 0.02
@@ -121,12 +102,13 @@ def theorem2_floor(margin: float = THEOREM2_MARGIN) -> float:
 
 def theorem2_violations(controller: str, gains: dict, n_joints: int) -> list[str]:
     """Entries where Theorem 2's 2 Lambda_2 > I fails (RISE only), e.g. ['Lambda_f2[joint1]=0.1']."""
-    if controller != "rise":
+    if controller not in CONTROLLERS:
         return []
+    spec = gain_spec(controller)
     names = channel_names(n_joints)
     bad = []
-    for group, key in zip(("u", "f"), THEOREM2_GAINS):
-        for channel, value in zip(names[group], np.asarray(gains[key])):
+    for key in spec.theorem2_gains:
+        for channel, value in zip(names[spec.gain(key).group], np.asarray(gains[key])):
             if not theorem2_holds(value):
                 bad.append(f"{key}[{channel}]={value:g}")
     return bad
@@ -170,7 +152,7 @@ def gains_to_json(controller: str, gains: dict) -> str:
     if controller not in GAIN_SPECS:
         raise GainsError(f"unknown controller {controller!r}; choose one of {', '.join(CONTROLLERS)}")
     doc = {"controller": controller}
-    for name in GAIN_SPECS[controller]:
+    for name in gain_spec(controller).names:
         value = np.asarray(gains[name], dtype=np.float64)
         doc[name] = float(value) if value.ndim == 0 else [float(v) for v in value]
     return json.dumps(doc, indent=2) + "\n"
@@ -183,11 +165,7 @@ def save_gains(path, controller: str, gains: dict) -> None:
 
 # Gains whose entries are forces or torques (they scale with the channel's inertia); the
 # others are bandwidths or filter constants (1/s, 1/s^2, s), independent of the inertia.
-INPUT_LEVEL_GAINS = {
-    "rise": ("K_u", "Lambda_u3", "K_f", "Lambda_f3"),
-    "dob": ("limit_u", "limit_f"),
-    "asmc": ("A_u", "K_u", "Gamma_u", "A_f", "K_f", "Gamma_f"),
-}
+INPUT_LEVEL_GAINS = {name: gain_spec(name).input_level_gains for name in CONTROLLERS}
 
 
 def _shipped(controller: str) -> dict:
@@ -227,14 +205,14 @@ def gains_for_model(controller: str, model, params) -> dict:
     n = model.n_joints
     source = np.array([0, 1, 2, 3] + [4 + min(j, PAPER_JOINTS - 1) for j in range(n)])
     out = {}
-    for name, group in GAIN_SPECS[controller].items():
-        value = shipped[name]
-        if group == "f":
+    for gain in gain_spec(controller).gains:
+        value = shipped[gain.name]
+        if gain.group == "f":
             value = value[source]
-        if name in INPUT_LEVEL_GAINS[controller] and group != "scalar":
-            reference = paper[group] if group == "u" else paper["f"][source]
-            value = value * (mine[group] / reference)
-        out[name] = np.asarray(value, np.float64)
+        if gain.input_level:  # never a scalar (GainSpec checks)
+            reference = paper[gain.group] if gain.group == "u" else paper["f"][source]
+            value = value * (mine[gain.group] / reference)
+        out[gain.name] = np.asarray(value, np.float64)
     gains = validate_gains(controller, out, n, source=f"gains for {model.name or 'the model'}")
     return {k: jnp.asarray(v) for k, v in gains.items()}
 
@@ -243,7 +221,7 @@ def default_gains(controller: str, model=PAPER_JOINTS, params=None, warn: bool =
     """The controller's default gains for a model.
 
     Args:
-        controller: "rise", "dob" or "asmc".
+        controller: one of :data:`CONTROLLERS`.
         model: an ArmModel (with ``params``, its nominal PhysicalParams): gains for that
             arm by :func:`gains_for_model`; or the number of joints, which must be the
             paper's 2 (the shipped files, RISE: Table I).

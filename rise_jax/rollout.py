@@ -23,9 +23,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from rise_jax.controllers import ControlSettings, make_controller
+from rise_jax.controllers import ControlSettings, gain_spec, make_controller
 from rise_jax.decoupled import decoupled_form
-from rise_jax.gains import GAIN_SPECS
 from rise_jax.kinematics import system_com, tool_position
 from rise_jax.loop.accumulate import Judge, Metrics, StepSignals, accumulate, finish, initial_sums
 from rise_jax.loop.observer import make_observer
@@ -352,12 +351,12 @@ def check_inputs(model, controller: str, gains: dict, scenario) -> None:
     """Gains and scenario against the model's channels, in the model's terms, before any
     array arithmetic could fail with a bare shape error (shapes are static under jit/vmap)."""
     n = model.n_joints
-    sizes = {"u": 2, "f": 4 + n, "scalar": None}
-    for name, group in GAIN_SPECS[controller].items():
+    spec = gain_spec(controller)
+    for name in spec.names:
         if name not in gains:
             raise ValueError(f"{controller} gains miss {name!r}; build them with default_gains({controller!r}, model, params)")
         shape = jnp.shape(gains[name])
-        want = () if sizes[group] is None else (sizes[group],)
+        want = spec.shape(name, n)
         if shape != want:
             raise ValueError(
                 f"{controller} gain {name} has shape {shape}, but this {n}-joint arm needs {want}; build gains for "

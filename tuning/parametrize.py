@@ -22,7 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.gains import GAIN_SPECS, THEOREM2_GAINS, THEOREM2_MARGIN, theorem2_floor
+from rise_jax.controllers import CONTROLLERS, gain_spec
+from rise_jax.gains import THEOREM2_MARGIN, theorem2_floor
 
 DEFAULT_LOWER = 1e-6
 
@@ -47,18 +48,24 @@ class GainParametrization:
         enforce_theorem2: bool = False,
         theorem2_margin: float = THEOREM2_MARGIN,
     ):
-        if controller not in GAIN_SPECS:
+        if controller not in CONTROLLERS:
             raise ValueError(f"unknown controller {controller!r}")
-        unknown = [name for name in list(frozen) + list(bounds or {}) if name not in GAIN_SPECS[controller]]
+        spec = gain_spec(controller)
+        unknown = [name for name in list(frozen) + list(bounds or {}) if name not in spec.names]
         if unknown:
             raise ValueError(f"unknown gain names for {controller}: {', '.join(unknown)}")
+        # The log scale below makes every free entry positive: a gain that may be zero or
+        # negative needs another map.
+        signed = [name for name in spec.names if name not in frozen and not spec.gain(name).positive]
+        if signed:
+            raise ValueError(f"{controller} gains {', '.join(signed)} may be zero or negative: freeze them")
         self.controller = controller
-        self.names = [name for name in GAIN_SPECS[controller] if name not in frozen]
+        self.names = [name for name in spec.names if name not in frozen]
         self.frozen = {name: jnp.asarray(initial[name]) for name in frozen}
         self.shapes = {name: np.shape(initial[name]) for name in self.names}
         bounds = dict(bounds or {})
-        if enforce_theorem2 and controller == "rise":
-            for name in THEOREM2_GAINS:
+        if enforce_theorem2:
+            for name in spec.theorem2_gains:
                 old = bounds.get(name, Bounds())
                 bounds[name] = Bounds(np.maximum(old.lower, theorem2_floor(theorem2_margin)), old.upper)
         self.bounds = {name: bounds.get(name, Bounds()) for name in self.names}

@@ -17,7 +17,10 @@ from typing import NamedTuple
 
 import jax
 
-from rise_jax.controllers import ControlSettings
+from rise_jax.controllers import (
+    CONTROLLERS,  # noqa: F401 -- every command's --controller choices
+    ControlSettings,
+)
 from rise_jax.gains import theorem2_violations
 from rise_jax.loop.realism import load_realism
 from rise_jax.problem import check_settings_horizon, resolve_gains
@@ -25,7 +28,6 @@ from rise_jax.problem import load_problem as resolve_problem
 from rise_jax.rollout import SimSettings
 from rise_jax.uncertainty import UncertaintySpec
 
-CONTROLLERS = ("rise", "dob", "asmc")
 DISTRIBUTIONS = ("uniform", "normal", "scale")
 
 

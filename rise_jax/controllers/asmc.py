@@ -16,6 +16,22 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from rise_jax.controllers.cascade import ChannelLaw, ControlSettings, LawOutput, make_cascade
+from rise_jax.controllers.spec import Gain, GainSpec
+
+GAIN_SPEC = GainSpec(
+    controller="asmc",
+    default_file="asmc.json",
+    gains=(
+        Gain("Lambda_u", "u", "lambda", doc="x-y sliding surface slope Lambda of s = e' + Lambda e"),
+        Gain("A_u", "u", "a", input_level=True, doc="x-y linear reaching gain A"),
+        Gain("K_u", "u", "k", input_level=True, doc="x-y switching gain K of K sgn(s)"),
+        Gain("Gamma_u", "u", "gamma", input_level=True, doc="x-y adaptation rate Gamma of Delta_hat' = -Gamma s"),
+        Gain("Lambda_f", "f", "lambda", doc="q_f sliding surface slope Lambda of s = e' + Lambda e"),
+        Gain("A_f", "f", "a", input_level=True, doc="q_f linear reaching gain A"),
+        Gain("K_f", "f", "k", input_level=True, doc="q_f switching gain K of K sgn(s)"),
+        Gain("Gamma_f", "f", "gamma", input_level=True, doc="q_f adaptation rate Gamma of Delta_hat' = -Gamma s"),
+    ),
+)
 
 
 class AsmcState(NamedTuple):
@@ -23,7 +39,8 @@ class AsmcState(NamedTuple):
 
 
 def _asmc_law(sub: str) -> ChannelLaw:
-    lam, a, k, gamma = f"Lambda_{sub}", f"A_{sub}", f"K_{sub}", f"Gamma_{sub}"
+    names = GAIN_SPEC.law_names(sub)
+    lam, a, k, gamma = names["lambda"], names["a"], names["k"], names["gamma"]
 
     def sliding(gains, ch):
         return -(ch.e1_dot + gains[lam] * ch.e1)  # s = e' + Lambda e with e = q - q_d
@@ -47,4 +64,6 @@ def _asmc_law(sub: str) -> ChannelLaw:
 def asmc_controller(model, settings: ControlSettings = ControlSettings()):
     # K sgn(s) makes the virtual input jump every control period, and eq. (9) passes the jump
     # to roll/pitch_d: the attitude channels track the command filter's output instead.
-    return make_cascade("asmc", model, settings, _asmc_law("u"), _asmc_law("f"), attitude_reference="filtered")
+    return make_cascade(
+        GAIN_SPEC.controller, model, settings, _asmc_law("u"), _asmc_law("f"), attitude_reference="filtered"
+    )

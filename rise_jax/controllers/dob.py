@@ -18,6 +18,22 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from rise_jax.controllers.cascade import ChannelLaw, ControlSettings, LawOutput, make_cascade
+from rise_jax.controllers.spec import Gain, GainSpec
+
+GAIN_SPEC = GainSpec(
+    controller="dob",
+    default_file="dob.json",
+    gains=(
+        Gain("K_up", "u", "kp", doc="x-y position gain K_p of the PD law"),
+        Gain("K_ud", "u", "kd", doc="x-y velocity gain K_d of the PD law"),
+        Gain("eps_u", "u", "eps", doc="x-y Q-filter time constant eps (s)"),
+        Gain("limit_u", "u", "limit", input_level=True, doc="x-y clip of the disturbance estimate d_hat"),
+        Gain("K_fp", "f", "kp", doc="q_f position gain K_p of the PD law"),
+        Gain("K_fd", "f", "kd", doc="q_f velocity gain K_d of the PD law"),
+        Gain("eps_f", "f", "eps", doc="q_f Q-filter time constant eps (s)"),
+        Gain("limit_f", "f", "limit", input_level=True, doc="q_f clip of the disturbance estimate d_hat"),
+    ),
+)
 
 
 class DobState(NamedTuple):
@@ -28,7 +44,8 @@ class DobState(NamedTuple):
 
 
 def _dob_law(sub: str) -> ChannelLaw:
-    kp, kd, eps, limit = f"K_{sub}p", f"K_{sub}d", f"eps_{sub}", f"limit_{sub}"
+    names = GAIN_SPEC.law_names(sub)
+    kp, kd, eps, limit = names["kp"], names["kd"], names["eps"], names["limit"]
 
     def estimate(gains, state, ch):
         e = gains[eps]
@@ -60,4 +77,4 @@ def _dob_law(sub: str) -> ChannelLaw:
 
 
 def dob_controller(model, settings: ControlSettings = ControlSettings()):
-    return make_cascade("dob", model, settings, _dob_law("u"), _dob_law("f"))
+    return make_cascade(GAIN_SPEC.controller, model, settings, _dob_law("u"), _dob_law("f"))

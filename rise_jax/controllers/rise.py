@@ -17,6 +17,28 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from rise_jax.controllers.cascade import Channel, ChannelLaw, ControlSettings, LawOutput, make_cascade
+from rise_jax.controllers.spec import Gain, GainSpec
+
+GAIN_SPEC = GainSpec(
+    controller="rise",
+    default_file="rise_table1.json",  # Table I
+    gains=(
+        Gain("K_up", "u", "kp", doc="x-y position gain K_p of the nominal law, eq. (10)"),
+        Gain("K_ud", "u", "kd", doc="x-y velocity gain K_d of eq. (10)"),
+        Gain("K_u", "u", "k", input_level=True, doc="x-y RISE feedback gain K of eq. (12)"),
+        Gain("rho_u", "u", "rho", scalar=True, doc="x-y scalar robust gain rho of eq. (12), added to K"),
+        Gain("Lambda_u1", "u", "lambda1", doc="x-y error filter Lambda_1 of e2 = e1' + Lambda_1 e1"),
+        Gain("Lambda_u2", "u", "lambda2", theorem2=True, doc="x-y integral gain Lambda_2 of eq. (12)"),
+        Gain("Lambda_u3", "u", "lambda3", input_level=True, doc="x-y sign gain Lambda_3 of eq. (12)"),
+        Gain("K_fp", "f", "kp", doc="q_f position gain K_p of the nominal law, eq. (10)"),
+        Gain("K_fd", "f", "kd", doc="q_f velocity gain K_d of eq. (10)"),
+        Gain("K_f", "f", "k", input_level=True, doc="q_f RISE feedback gain K of eq. (12)"),
+        Gain("rho_f", "f", "rho", scalar=True, doc="q_f scalar robust gain rho of eq. (12), added to K"),
+        Gain("Lambda_f1", "f", "lambda1", doc="q_f error filter Lambda_1 of e2 = e1' + Lambda_1 e1"),
+        Gain("Lambda_f2", "f", "lambda2", theorem2=True, doc="q_f integral gain Lambda_2 of eq. (12)"),
+        Gain("Lambda_f3", "f", "lambda3", input_level=True, doc="q_f sign gain Lambda_3 of eq. (12)"),
+    ),
+)
 
 
 class RiseState(NamedTuple):
@@ -25,9 +47,10 @@ class RiseState(NamedTuple):
 
 
 def _rise_law(sub: str) -> ChannelLaw:
-    """Eq. (10)+(12) for subsystem sub in {"u", "f"} (gain names K_{sub}p, Lambda_{sub}1, ...)."""
-    kp, kd, k, rho = f"K_{sub}p", f"K_{sub}d", f"K_{sub}", f"rho_{sub}"
-    l1, l2, l3 = f"Lambda_{sub}1", f"Lambda_{sub}2", f"Lambda_{sub}3"
+    """Eq. (10)+(12) for subsystem sub in {"u", "f"}, reading that subsystem's gains of GAIN_SPEC."""
+    names = GAIN_SPEC.law_names(sub)
+    kp, kd, k, rho = names["kp"], names["kd"], names["k"], names["rho"]
+    l1, l2, l3 = names["lambda1"], names["lambda2"], names["lambda3"]
 
     def e2(gains, ch: Channel):
         return ch.e1_dot + gains[l1] * ch.e1
@@ -50,4 +73,4 @@ def _rise_law(sub: str) -> ChannelLaw:
 
 def rise_controller(model, settings: ControlSettings = ControlSettings()):
     """The RISE controller of section III (eq. (9)-(12))."""
-    return make_cascade("rise", model, settings, _rise_law("u"), _rise_law("f"))
+    return make_cascade(GAIN_SPEC.controller, model, settings, _rise_law("u"), _rise_law("f"))

@@ -97,9 +97,9 @@ def test_tuner_restores_a_diverging_loop_to_a_decaying_one(paper):
                       UncertaintySpec(magnitude=0.1), LossConfig(stability_weight=0.1))  # fmt: skip
     tuner = Tuner(problem, TuneConfig(draws=2, heldout_draws=2), GainParametrization("rise", gains))
     z0 = tuner.param.initial_z
-    assert np.all(tuner.stability(z0, 0)[2] > 0)
+    assert np.all(tuner.stability(z0, 0)[0] > 0)
     z, steps = restore_stability(tuner, z0, 0)
-    sigma = tuner.stability(z, 0)[2]
+    sigma = tuner.stability(z, 0)[0]
     assert 0 < steps <= 20 and np.all(sigma < 0), sigma
     restored = tuner.param.to_gains(z)
     metrics = jax.jit(make_rollout(model, "rise", settings))(nominal, nominal, restored, problem.scenario,

@@ -92,7 +92,8 @@ def add_arguments(p) -> None:
                    "training draw's vehicle, above --stability-limit (rise_jax.sampled_loop; default 0.1 under a "
                    "--realism profile, 0 on the ideal plant, where the control-rate term covers the one-period map)")
     p.add_argument("--stability-limit", type=float, default=0.0,
-                   help="1/s: the slowest mode must decay at least this fast (0: decay; -0.5: with margin)")  # fmt: skip
+                   help="1/s: the slowest mode's growth rate must stay below this (0: it decays; an integral loop's "
+                   "slowest mode decays slowly by nature, -0.0015 /s for Table I on the ideal plant, so keep it near 0)")  # fmt: skip
     p.add_argument("--freeze", default="", help="comma-separated gain names kept fixed")
     p.add_argument("--bound", action="append", default=[], help="NAME=LOWER:UPPER (repeatable)")
     p.add_argument("--enforce-theorem2", action="store_true", help="keep 2*Lambda_2 > 1 (RISE)")

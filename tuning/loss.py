@@ -133,9 +133,16 @@ def draw_cost(metrics, config: LossConfig, n_joints: int, rate_factors=None):
     return tracking + margin + rate + config.failure_cost * (1.0 - metrics.completed_fraction)
 
 
-def stability_penalty(growth_rate, config: LossConfig):
-    """w_g relu(sigma - sigma_max)^2: 0 while the sampled loop's slowest mode decays fast enough."""
-    return config.stability_weight * jax.nn.relu(growth_rate - config.stability_limit) ** 2
+def stability_penalty(growth_rate, growth_grad, config: LossConfig):
+    """(w_g relu(sigma - sigma_max)^2, its gradient in z) per draw, from the growth rates (B,)
+    and their gradients (B, P) of :func:`make_batch_stability`: 0 while the sampled loop's
+    slowest mode decays fast enough. A draw whose growth rate is not finite adds nothing
+    (its rollout's failure is in the loss already)."""
+    sigma = np.asarray(growth_rate, dtype=np.float64)
+    excess = np.where(np.isfinite(sigma), np.maximum(sigma - config.stability_limit, 0.0), 0.0)
+    penalty = config.stability_weight * excess**2
+    grad = (2.0 * config.stability_weight * excess)[:, None] * np.asarray(growth_grad, dtype=np.float64)
+    return penalty, grad
 
 
 def _guarded_cost(metrics, config: LossConfig, n_joints: int, rate_factors=None):
@@ -224,28 +231,29 @@ def make_batch_evaluation(model, controller: str, settings, config: LossConfig, 
     return jax.jit(evaluate)
 
 
-def make_batch_stability(model, controller: str, param, settings, config: LossConfig, per_draw_reference: bool = False):
-    """Jitted ``stability(z, nominal, draw_params, scenario, keys, eps=None) -> (penalty, d penalty / dz, sigma)``.
+def make_batch_stability(model, controller: str, param, settings, per_draw_reference: bool = False):
+    """Jitted ``stability(z, nominal, draw_params, scenario, keys, eps=None) -> (sigma, d sigma / dz)``.
 
-    Per draw (B,), (B, P), (B,): the sampled-loop term w_g relu(sigma - sigma_max)^2 of the
-    module docstring on each draw's vehicle, its gradient, and the growth rate sigma. A
-    program of its own, beside the rollout's loss (the tuner adds the two): a second-order
-    program through the eigenvalues compiles in minutes, and kept apart from the rollout's
-    gradient it neither slows that one's compilation nor shares its draw sharding.
+    Per draw (B,), (B, P): the sampled loop's growth rate on each draw's vehicle
+    (rise_jax.sampled_loop) and its gradient; a non-finite draw gives sigma = nan and a
+    zero gradient. The penalty of the module docstring is formed from these outside the
+    program (:func:`stability_penalty`), so its weight and limit change nothing compiled.
+    A program of its own, beside the rollout's loss: a second-order program through the
+    eigenvalues compiles in minutes, and kept apart from the rollout's gradient it neither
+    slows that one's compilation nor shares its draw sharding.
     """
     spectrum = make_loop_spectrum(model, controller, settings)
 
-    def penalty(z, nominal, params, scenario, key, eps):
+    def growth(z, nominal, params, scenario, key, eps):
         vehicle = realism_for_key(settings.realism, model, params.base_mass.dtype, key)
-        sigma = spectrum(params, nominal, param.to_gains(z), scenario, key, sign_eps=eps, realism_params=vehicle).growth_rate
-        return stability_penalty(sigma, config), sigma
+        return spectrum(params, nominal, param.to_gains(z), scenario, key, sign_eps=eps, realism_params=vehicle).growth_rate
 
-    one = jax.value_and_grad(penalty, has_aux=True)
+    one = jax.value_and_grad(growth)
 
     def per_draw(z, nominal, params, scenario, key, eps):
-        (value, sigma), grad = one(z, nominal, params, scenario, key, eps)
-        finite = jnp.isfinite(value) & jnp.all(jnp.isfinite(grad))
-        return jnp.where(finite, value, 0.0), jnp.where(finite, grad, 0.0), sigma
+        sigma, grad = one(z, nominal, params, scenario, key, eps)
+        finite = jnp.isfinite(sigma) & jnp.all(jnp.isfinite(grad))
+        return jnp.where(finite, sigma, jnp.nan), jnp.where(finite, grad, 0.0)
 
     return jax.jit(jax.vmap(per_draw, in_axes=_axes(per_draw_reference) + (None,)))
 

@@ -75,7 +75,10 @@ def restore_control_rate(tuner: Tuner, z, iteration: int):
     return z, RESTORE_STEPS
 
 
-STABILITY_MARGIN = 0.5  # 1/s: restore the slowest mode's growth rate to this much below the limit
+# 1/s: restore the slowest mode's growth rate to this much below the limit. Small: an integral
+# loop's slowest mode decays slowly by nature (Table I on the ideal plant: -0.0015 /s), so a
+# target far below 0 cannot be reached and would only make the Newton steps overshoot.
+STABILITY_MARGIN = 0.05
 
 
 def restore_stability(tuner: Tuner, z, iteration: int):
@@ -93,18 +96,19 @@ def restore_stability(tuner: Tuner, z, iteration: int):
     if loss.stability_weight == 0:
         return z, 0
     for step in range(RESTORE_STEPS + 1):
-        _, grad, sigma = tuner.stability(z, iteration)
-        grad = np.asarray(grad, dtype=np.float64)
-        worst = int(np.argmax(sigma))
-        excess = float(sigma[worst]) - loss.stability_limit
-        if excess <= 0 or not np.isfinite(excess):
+        sigma, dsigma = tuner.stability(z, iteration)
+        finite = np.isfinite(sigma)
+        if not finite.any():
             return z, step
-        # d penalty / dz = 2 w (sigma - limit) d sigma / dz on an active draw
-        dsigma = grad[worst] / (2.0 * loss.stability_weight * excess)
-        norm2 = float(dsigma @ dsigma)
+        worst = int(np.argmax(np.where(finite, sigma, -np.inf)))
+        excess = float(sigma[worst]) - loss.stability_limit
+        if excess <= 0:
+            return z, step
+        row = np.asarray(dsigma[worst], dtype=np.float64)
+        norm2 = float(row @ row)
         if not norm2 > 0 or not np.isfinite(norm2):
             return z, step  # no gain moves this mode (frozen or bounded): the penalty does the rest
-        dz = -(excess + STABILITY_MARGIN) * dsigma / norm2
+        dz = -(excess + STABILITY_MARGIN) * row / norm2
         dz *= min(1.0, RESTORE_MAX_STEP / max(np.max(np.abs(dz)), 1e-300))
         z = tuner.place(jnp.asarray(np.asarray(z, dtype=np.float64) + dz, dtype=jnp.asarray(z).dtype))
     return z, RESTORE_STEPS

@@ -32,6 +32,7 @@ from tuning.loss import (
     make_batch_loss,
     make_batch_rate,
     make_batch_stability,
+    stability_penalty,
 )
 from tuning.parametrize import GainParametrization
 
@@ -153,10 +154,10 @@ class Tuner:
         self.rate_fn = make_batch_rate(p.model, p.controller, param, self.train_settings(), family)
         self.stability_fn = None
         if p.loss.stability_weight > 0:
-            self.stability_fn = make_batch_stability(p.model, p.controller, param, self.train_settings(), p.loss, family)
+            self.stability_fn = make_batch_stability(p.model, p.controller, param, self.train_settings(), family)
             # The derivative-free methods score candidates with the exact sign, so their
             # stability term is the exact sign's too.
-            self.stability_exact_fn = make_batch_stability(p.model, p.controller, param, eval_settings, p.loss, family)
+            self.stability_exact_fn = make_batch_stability(p.model, p.controller, param, eval_settings, family)
         self.evaluate_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss, family)
         self.scenario_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss) if family else None
         rate_axes = (0, None, None, Scenario(reference=0 if family else None, disturbance=0))
@@ -235,12 +236,13 @@ class Tuner:
         self.rollouts += self.config.draws
         loss, grad, info = self.batch_loss(z, draws.params, draws.disturbance, keys, iteration, scenario)
         if self.stability_fn is not None:
-            penalty, penalty_grad, _ = self.stability(z, iteration)
-            loss, grad = loss + np.mean(penalty), grad + jax.numpy.mean(penalty_grad, axis=0)
+            penalty, penalty_grad = stability_penalty(*self.stability(z, iteration), self.problem.loss)
+            loss = loss + np.mean(penalty)
+            grad = grad + self.place(np.mean(penalty_grad, axis=0).astype(np.asarray(grad).dtype))
         return loss, grad, info
 
     def stability(self, z, iteration: int, exact: bool = False):
-        """(penalty (B,), d penalty / dz (B, P), growth rate (B,)) of the sampled-loop term on
+        """(growth rate (B,), d growth rate / dz (B, P)), numpy, of the sampled loop on
         iteration's training draws (no rollout, not counted in the budget)."""
         draws, keys, scenario = self.training_draws(iteration)
         scenario = scenario._replace(disturbance=draws.disturbance)
@@ -249,8 +251,8 @@ class Tuner:
         # On one device: the eigenvalue program is small per draw, and XLA's partitioner
         # compiles it far more slowly split over the draw mesh than whole.
         inputs = jax.device_put((z, self.problem.nominal, draws.params, scenario, keys), self._single)
-        penalty, grad, growth = fn(*inputs, eps)
-        return np.asarray(penalty), self.place(grad), np.asarray(growth)
+        sigma, grad = fn(*inputs, eps)
+        return np.asarray(sigma), np.asarray(grad)
 
     def batch_loss(self, z, draw_params, disturbances, keys, iteration: int = 0, scenario=None):
         """The compiled loss on given draws (not counted in the budget), z placed as in the run."""
@@ -273,7 +275,7 @@ class Tuner:
         costs, _ = self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys)
         cost = float(aggregate(costs, p.loss)[0])
         if self.stability_fn is not None:
-            cost += float(np.mean(self.stability(self.param.to_z(gains), iteration, exact=True)[0]))
+            cost += float(np.mean(stability_penalty(*self.stability(self.param.to_z(gains), iteration, exact=True), p.loss)[0]))
         return cost
 
     def evaluate_heldout(self, gains) -> dict:

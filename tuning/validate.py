@@ -52,7 +52,7 @@ def validate_and_back_off(tuner, start_gains, tuned_gains, draws: int, target: f
     points, rollouts, started = [], 0, time.perf_counter()
     chosen = None
     for i in range(steps + 1):
-        fraction = 1.0 - i / steps
+        fraction = round(1.0 - i / steps, 12)
         gains = param.to_gains(z_start + fraction * (z_tuned - z_start))
         successes, trials, counts = _fly(tuner, gains, draws, allowed)
         rollouts += trials

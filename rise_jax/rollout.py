@@ -308,7 +308,7 @@ def make_rollout(model, controller: str, settings: SimSettings = SimSettings()):
             err_hat = jnp.concatenate([com_hat - com_d, com - com_hat, tool - tool_d])
 
             ok = (status == OK) & (k < n_steps)
-            new_status = _failure_code(q_next, qd_next, u)
+            new_status = failure_code(q_next, qd_next, u)
             if math.isfinite(bound):
                 lost = jnp.sum(err[:3] ** 2) > bound**2
                 new_status = jnp.where((new_status == OK) & lost, TRACKING_LOST, new_status).astype(jnp.int32)
@@ -383,7 +383,8 @@ def _tool_points(model, true_params, nominal_params, q, com_d, q_f_desired):
     return tool_position(model, true_params, q), desired
 
 
-def _failure_code(q, qd, u):
+def failure_code(q, qd, u):
+    """The status a period ends with: NAN, NONPOSITIVE_THRUST (T <= 0), ATTITUDE_LIMIT (|roll| or |pitch| >= pi/2) or OK."""
     finite = jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(qd)) & jnp.all(jnp.isfinite(u))
     tilted = (jnp.abs(q[3]) >= jnp.pi / 2) | (jnp.abs(q[4]) >= jnp.pi / 2)
     return jnp.where(

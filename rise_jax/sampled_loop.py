@@ -39,18 +39,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.rollout import SimSettings, make_closed_loop
+from rise_jax.rollout import OK, SimSettings, failure_code, make_closed_loop
 
 SAMPLES_PER_WINDOW = 3  # the window covers this many samples of the slowest sensor
 
 
 class LoopSpectrum(NamedTuple):
-    """The sampled loop's modes over one analysis window (see the module docstring)."""
+    """The sampled loop's modes over one analysis window, at one or more times of the scenario."""
 
-    radius: jnp.ndarray  # () rho(Phi)^(1/N): the largest eigenvalue magnitude per control period
-    growth_rate: jnp.ndarray  # () 1/s, ln rho(Phi) / (N h); > 0: small errors grow
-    eigenvalues: jnp.ndarray  # (d,) complex, of Phi (the unit-row states' entries are 0)
+    radius: jnp.ndarray  # () rho(Phi)^(1/N): the largest eigenvalue magnitude per control period, over the windows flown
+    growth_rate: jnp.ndarray  # () 1/s, the largest ln rho(Phi) / (N h) over the windows flown; > 0: small errors grow
+    eigenvalues: jnp.ndarray  # (T, d) complex, of Phi at each time (the unit-row states' entries are 0)
     window: int  # N, control periods in the window
+    growth_rates: jnp.ndarray  # (T,) 1/s, at each time (nan: the rollout failed before it)
+    times: jnp.ndarray  # (T,) s, where each window starts
 
 
 def analysis_window(model, settings: SimSettings) -> int:
@@ -66,51 +68,95 @@ def analysis_window(model, settings: SimSettings) -> int:
     return int(math.ceil(SAMPLES_PER_WINDOW / (slowest * settings.control_period)))
 
 
-def make_loop_spectrum(model, controller: str, settings: SimSettings = SimSettings(), window: int | None = None):
+def windows_over(settings: SimSettings, every: float, most: int = 64) -> int:
+    """How many analysis windows, ``every`` seconds apart from t = 0, fit the horizon (at most ``most``)."""
+    if not every > 0:
+        raise ValueError(f"the spacing of the analysis windows must be positive, got {every}")
+    stride = max(1, int(round(every / settings.control_period)))
+    return max(1, min(most, (settings.n_steps - 1) // stride + 1))
+
+
+def make_loop_spectrum(model, controller: str, settings: SimSettings = SimSettings(), window: int | None = None,
+                       every: float | None = None, count: int = 1):  # fmt: skip
     """``spectrum(true_params, nominal, gains, scenario, key=None, sign_eps=None, realism_params=None) -> LoopSpectrum``.
 
     Arguments as :func:`rise_jax.rollout.make_rollout`'s ``run``. Not jitted;
     differentiable in the gains (the tuner's stability term). ``window``: control periods
-    in the analysis window (default :func:`analysis_window`).
+    in the analysis window (default :func:`analysis_window`). ``count`` windows start at
+    t = 0, ``every``, 2 ``every``, ...: the loop is flown (the rollout's own periods, its
+    noise included) from one start to the next, and linearised about the state it
+    reached. The gradient treats that state as given (the operating point is frozen);
+    a rollout that failed before a start gives nan there.
     """
     start = make_closed_loop(model, controller, settings, forward_mode=True)
     n_window = analysis_window(model, settings) if window is None else int(window)
     if n_window < 1:
         raise ValueError(f"window must be a positive number of control periods, got {window}")
+    if int(count) != count or count < 1:
+        raise ValueError(f"count must be a positive integer, got {count}")
     period = settings.control_period
+    stride = 0 if count == 1 else int(round(float(every) / period)) if every is not None else -1
+    if count > 1 and stride < 1:
+        raise ValueError(f"every must be at least one control period ({period:g} s) when count > 1, got {every}")
+    if (count - 1) * stride >= settings.n_steps:
+        raise ValueError(f"the last window starts at {(count - 1) * stride * period:g} s, past the {settings.duration:g} s horizon")
 
     def spectrum(true_params, nominal, gains, scenario, key=None, sign_eps=None, realism_params=None) -> LoopSpectrum:
         loop = start(true_params, nominal, gains, scenario, key, sign_eps, realism_params)
         leaves, treedef = jax.tree.flatten(loop.state)
         inexact = [jnp.issubdtype(jnp.result_type(leaf), jnp.inexact) for leaf in leaves]
-        floats = [jnp.ravel(leaf) for leaf, f in zip(leaves, inexact) if f]
-        sizes = [x.size for x in floats]
-        x0 = jnp.concatenate(floats)
 
-        def state_of(x):
+        def flat(state):
+            return jnp.concatenate([jnp.ravel(x) for x, f in zip(jax.tree.leaves(state), inexact) if f])
+
+        sizes = [int(np.size(leaf)) for leaf, f in zip(leaves, inexact) if f]
+
+        def state_of(x, like):
             parts = jnp.split(x, np.cumsum(sizes)[:-1]) if len(sizes) > 1 else [x]
             it = iter(parts)
-            rebuilt = [next(it).reshape(jnp.shape(leaf)) if f else leaf for leaf, f in zip(leaves, inexact)]
+            rebuilt = [next(it).reshape(jnp.shape(leaf)) if f else leaf for leaf, f in zip(jax.tree.leaves(like), inexact)]
             return jax.tree.unflatten(treedef, rebuilt)
 
-        def window_map(x):
-            def body(state, k):
-                return loop.period(state, k)[0], None
+        def fly(state, k0, steps):
+            def body(s, k):
+                return loop.period(s, k)[0], None
 
-            final, _ = jax.lax.scan(body, state_of(x), jnp.arange(n_window, dtype=jnp.int32))
-            out = [jnp.ravel(leaf) for leaf in jax.tree.leaves(final) if jnp.issubdtype(jnp.result_type(leaf), jnp.inexact)]
-            return jnp.concatenate(out)
+            return jax.lax.scan(body, state, k0 + jnp.arange(steps, dtype=jnp.int32))[0]
 
-        phi = jax.jacfwd(window_map)(x0)
-        eye = jnp.eye(phi.shape[0], dtype=phi.dtype)
-        # A state whose row is the unit row carries itself and nothing else reaches it: its
-        # eigenvalue 1 is structural. Zeroing its row and column leaves the other modes as they are.
-        carried = jax.lax.stop_gradient(jnp.all(jnp.abs(phi - eye) <= 1e-12, axis=1))
-        keep = (~carried).astype(phi.dtype)
-        phi = phi * keep[:, None] * keep[None, :]
-        eigenvalues = jnp.linalg.eigvals(phi)
-        rho = jnp.max(jnp.abs(eigenvalues))
+        def modes(state, k0):
+            phi = jax.jacfwd(lambda x: flat(fly(state_of(x, state), k0, n_window)))(flat(state))
+            eye = jnp.eye(phi.shape[0], dtype=phi.dtype)
+            # A state whose row is the unit row carries itself and nothing else reaches it: its
+            # eigenvalue 1 is structural. Zeroing its row and column leaves the other modes as they are.
+            carried = jax.lax.stop_gradient(jnp.all(jnp.abs(phi - eye) <= 1e-12, axis=1))
+            keep = (~carried).astype(phi.dtype)
+            eigenvalues = jnp.linalg.eigvals(phi * keep[:, None] * keep[None, :])
+            return jnp.max(jnp.abs(eigenvalues)), eigenvalues
+
+        def flown(state, k0, steps):
+            """(state ``steps`` periods on, whether the flight failed on the way: the rollout's tests)."""
+
+            def body(carry, k):
+                s, failed = carry
+                following, log = loop.period(s, k)
+                return (following, failed | (failure_code(following.q, following.qd, log.u) != OK)), None
+
+            return jax.lax.scan(body, (state, jnp.bool_(False)), k0 + jnp.arange(steps, dtype=jnp.int32))[0]
+
+        def segment(carry, i):
+            state, k0, failed = carry
+            rho, eigenvalues = modes(state, k0)
+            rho = jnp.where(failed, jnp.nan, rho)
+            if stride:
+                following, failing = jax.lax.stop_gradient(flown(state, k0, stride))
+                return (following, k0 + stride, failed | failing), (rho, eigenvalues)
+            return (state, k0, failed), (rho, eigenvalues)
+
+        start_carry = (loop.state, jnp.int32(0), jnp.bool_(False))
+        _, (rho, eigenvalues) = jax.lax.scan(segment, start_carry, jnp.arange(count))
         growth = jnp.log(rho) / (n_window * period)
-        return LoopSpectrum(rho ** (1.0 / n_window), growth, eigenvalues, n_window)
+        times = jnp.arange(count, dtype=growth.dtype) * (stride * period)
+        # Over the windows the flight reached (the first always is).
+        return LoopSpectrum(jnp.nanmax(rho) ** (1.0 / n_window), jnp.nanmax(growth), eigenvalues, n_window, growth, times)
 
     return spectrum

@@ -54,6 +54,25 @@ def test_motor_lag_growth_rate_predicts_the_rollout(paper, lag, flies):
     assert (status == OK) == flies
 
 
+def test_windows_along_the_flight_stop_where_it_fails(paper):
+    """Windows every 0.5 s: the first is the t = 0 analysis; Table I at 40/40 ms loses its
+    attitude at 0.80 s, so the windows at 1.0 and 1.5 s are nan and the growth rate is the
+    largest over the windows flown."""
+    model, nominal = paper
+    settings = SimSettings(duration=2.0, record=False, realism=_lagging(0.04, 0.04))
+    gains = rise_jax.default_gains("rise", model, nominal)
+    scenario = paper_scenario(2, model.n_joints)
+    along = jax.jit(make_loop_spectrum(model, "rise", settings, every=0.5, count=4))(nominal, nominal, gains, scenario)
+    at_start = jax.jit(make_loop_spectrum(model, "rise", settings))(nominal, nominal, gains, scenario)
+    np.testing.assert_allclose(np.asarray(along.times), [0.0, 0.5, 1.0, 1.5])
+    rates = np.asarray(along.growth_rates)
+    np.testing.assert_allclose(rates[0], float(at_start.growth_rate), rtol=1e-9)
+    assert np.all(np.isfinite(rates[:2])) and np.all(np.isnan(rates[2:])), rates
+    assert float(along.growth_rate) == pytest.approx(np.max(rates[:2]))
+    with pytest.raises(ValueError, match="past the 2 s horizon"):
+        make_loop_spectrum(model, "rise", settings, every=0.5, count=5)
+
+
 def test_window_covers_three_samples_of_the_slowest_sensor(paper):
     model, _ = paper
     lab = load_realism("lab")  # motion capture at 120 Hz, the control loop at 1 kHz

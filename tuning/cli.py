@@ -94,6 +94,8 @@ def add_arguments(p) -> None:
     p.add_argument("--stability-limit", type=float, default=0.0,
                    help="1/s: the slowest mode's growth rate must stay below this (0: it decays; an integral loop's "
                    "slowest mode decays slowly by nature, -0.0015 /s for Table I on the ideal plant, so keep it near 0)")  # fmt: skip
+    p.add_argument("--stability-every", type=common.positive_float, default=0.25,
+                   help="s between the sampled-loop analysis windows along the training horizon (from t = 0)")
     p.add_argument("--freeze", default="", help="comma-separated gain names kept fixed")
     p.add_argument("--bound", action="append", default=[], help="NAME=LOWER:UPPER (repeatable)")
     p.add_argument("--enforce-theorem2", action="store_true", help="keep 2*Lambda_2 > 1 (RISE)")
@@ -149,6 +151,7 @@ def prepare(args):
         margin_weight=args.margin_weight, failure_cost=args.failure_cost, position_error=args.position_error,
         rate_weight=args.rate_weight, rate_limit=args.rate_limit,
         stability_weight=_stability_weight(args.stability_weight, settings), stability_limit=args.stability_limit,
+        stability_every=args.stability_every,
     )  # fmt: skip
     config = common.usage(
         TuneConfig, method=args.method, iterations=args.iterations, draws=args.draws,

@@ -57,7 +57,7 @@ from rise_jax.control_rate import CONTROL_RATE_LIMIT, make_rate_factors, rate_ex
 from rise_jax.loop.realism import realism_for_key
 from rise_jax.references import Scenario
 from rise_jax.rollout import OK, make_rollout
-from rise_jax.sampled_loop import make_loop_spectrum
+from rise_jax.sampled_loop import make_loop_spectrum, windows_over
 
 
 # vmap axes of (z or gains, nominal, draw params, scenario, key): the reference is shared,
@@ -84,6 +84,9 @@ class LossConfig:
     rate_limit: float = CONTROL_RATE_LIMIT  # c_max: largest h x velocity gain / inertia allowed
     stability_weight: float = 0.0  # w_g per (1/s)^2 of the sampled loop's growth rate above the limit (0: off)
     stability_limit: float = 0.0  # sigma_max, 1/s: the slowest mode must decay at least this fast (0: decay)
+    # s between the starts of the analysis windows along the training horizon (from t = 0):
+    # a loop that decays at rest may grow once the arm moves and the rotors work.
+    stability_every: float = 0.25
 
     def __post_init__(self):
         if self.position_error not in ("estimate", "true"):
@@ -104,6 +107,8 @@ class LossConfig:
                 raise ValueError(f"loss weights must be finite and >= 0: {name} is {value!r}")
         if not _is_number(self.rate_limit) or not 0.0 < self.rate_limit <= 2.0:
             raise ValueError(f"rate_limit must be in (0, 2] (2: the sampled loop's stability edge), got {self.rate_limit!r}")
+        if not _is_number(self.stability_every) or not 0 < self.stability_every < math.inf:
+            raise ValueError(f"stability_every must be a positive number of seconds, got {self.stability_every!r}")
         if not _is_number(self.stability_limit) or not math.isfinite(self.stability_limit):
             raise ValueError(f"stability_limit must be a finite number (1/s), got {self.stability_limit!r}")
 
@@ -231,18 +236,19 @@ def make_batch_evaluation(model, controller: str, settings, config: LossConfig, 
     return jax.jit(evaluate)
 
 
-def make_batch_stability(model, controller: str, param, settings, per_draw_reference: bool = False):
+def make_batch_stability(model, controller: str, param, settings, every: float, per_draw_reference: bool = False):
     """Jitted ``stability(z, nominal, draw_params, scenario, keys, eps=None) -> (sigma, d sigma / dz)``.
 
     Per draw (B,), (B, P): the sampled loop's growth rate on each draw's vehicle
-    (rise_jax.sampled_loop) and its gradient; a non-finite draw gives sigma = nan and a
+    (rise_jax.sampled_loop), the largest over windows ``every`` seconds apart along the
+    horizon, and its gradient; a non-finite draw gives sigma = nan and a
     zero gradient. The penalty of the module docstring is formed from these outside the
     program (:func:`stability_penalty`), so its weight and limit change nothing compiled.
     A program of its own, beside the rollout's loss: a second-order program through the
     eigenvalues compiles in minutes, and kept apart from the rollout's gradient it neither
     slows that one's compilation nor shares its draw sharding.
     """
-    spectrum = make_loop_spectrum(model, controller, settings)
+    spectrum = make_loop_spectrum(model, controller, settings, every=every, count=windows_over(settings, every))
 
     def growth(z, nominal, params, scenario, key, eps):
         vehicle = realism_for_key(settings.realism, model, params.base_mass.dtype, key)

@@ -154,10 +154,11 @@ class Tuner:
         self.rate_fn = make_batch_rate(p.model, p.controller, param, self.train_settings(), family)
         self.stability_fn = None
         if p.loss.stability_weight > 0:
-            self.stability_fn = make_batch_stability(p.model, p.controller, param, self.train_settings(), family)
+            every = p.loss.stability_every
+            self.stability_fn = make_batch_stability(p.model, p.controller, param, self.train_settings(), every, family)
             # The derivative-free methods score candidates with the exact sign, so their
             # stability term is the exact sign's too.
-            self.stability_exact_fn = make_batch_stability(p.model, p.controller, param, eval_settings, family)
+            self.stability_exact_fn = make_batch_stability(p.model, p.controller, param, eval_settings, every, family)
         self.evaluate_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss, family)
         self.scenario_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss) if family else None
         rate_axes = (0, None, None, Scenario(reference=0 if family else None, disturbance=0))

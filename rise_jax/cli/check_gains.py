@@ -25,7 +25,7 @@ from rise_jax.loop.realism import load_realism, realism_for_key
 from rise_jax.control_rate import CONTROL_RATE_LIMIT, coordinate_names, make_rate_factors
 from rise_jax.references import Scenario
 from rise_jax.rollout import SimSettings
-from rise_jax.sampled_loop import make_loop_spectrum
+from rise_jax.sampled_loop import make_loop_spectrum, windows_over
 from rise_jax.output_files import write_figure, write_json
 from rise_jax.theory import check_conditions, nd_for_draws
 from rise_jax.uncertainty import sample_draws
@@ -40,6 +40,8 @@ def add_arguments(p) -> None:
     p.add_argument("--control-every", type=common.positive_int, default=1,
                    help="plant steps per control period (the control-rate check)")  # fmt: skip
     common.add_realism_flag(p)
+    p.add_argument("--stability-every", type=common.positive_float, default=0.25,
+                   help="s between the sampled-loop analysis windows along the trajectory (from t = 0; at most 64)")
     common.add_output_flags(p)
 
 
@@ -75,7 +77,8 @@ def prepare(args):
         rate = jax.jit(jax.vmap(make_rate_factors(model, "rise", settings), in_axes=axes))
         batched = scenario._replace(disturbance=draws.disturbance)
         factors = np.max(np.asarray(rate(draws.params, nominal, gains, batched)), axis=0)
-        growth, window = sampled_loop_growth(model, settings, draws, nominal, gains, batched)
+        growth, by_time, starts, window, flown = sampled_loop_growth(model, settings, args.stability_every, draws, nominal,
+                                                             gains, batched)  # fmt: skip
         names = coordinate_names(model.n_joints)
         doc = {
             "channels": [dict(c._asdict(), passed=c.passed) for c in checks],
@@ -93,12 +96,15 @@ def prepare(args):
                 "realism": realism.name,
                 "period_s": settings.control_period,
                 "window_periods": window,
+                "window_starts_s": starts.tolist(),
                 "growth_rate_per_draw": growth.tolist(),
+                "max_growth_rate_by_window": by_time.tolist(),
                 "max_growth_rate": float(np.max(growth)),
+                "flights_reaching_every_window": int(np.sum(flown)),
                 "stable_draws": int(np.sum(growth < 0)),
                 "definition": "sigma = ln rho(Phi) / (N h): Phi the closed loop's Jacobian over N control periods "
-                "from t = 0 (plant, controller, observer and actuator states; rise_jax.sampled_loop); > 0: small "
-                "errors grow",
+                "from each window start (plant, controller, observer and actuator states; rise_jax.sampled_loop); "
+                "> 0: small errors grow; per draw the largest over the windows, nan where the flight failed first",
             },
             "gains_file": args.gains,
             "scenario": args.scenario,
@@ -116,7 +122,7 @@ def prepare(args):
         plot_nd(times, n_d, checks, out / "nd.png", title=f"scenario {args.scenario}, {spec.distribution} {spec.magnitude}")
         print(format_table(checks))
         print(format_rate_table(names, factors, settings.control_period))
-        print(format_growth(growth, realism.name, settings.control_period, window))
+        print(format_growth(growth, by_time, starts, flown, realism.name, settings.control_period, window))
         print(f"{sum(c.passed for c in checks)}/{len(checks)} channels meet all conditions; {args.draws} draws, "
               f"{len(times)} times, {wall:.1f} s -> {out}")  # fmt: skip
         return 0
@@ -124,9 +130,11 @@ def prepare(args):
     return work
 
 
-def sampled_loop_growth(model, settings, draws, nominal, gains, batched):
-    """(growth rate per draw (B,), window): the sampled loop's slowest mode on each draw's vehicle."""
-    spectrum = make_loop_spectrum(model, "rise", settings)
+def sampled_loop_growth(model, settings, every, draws, nominal, gains, batched):
+    """(growth rate per draw (B,), largest per window (T,), window starts (T,), window length, whether
+    each draw's flight reached every window (B,)): the sampled loop's slowest mode on each draw's
+    vehicle along the trajectory."""
+    spectrum = make_loop_spectrum(model, "rise", settings, every=every, count=windows_over(settings, every))
 
     def one(params, scenario, key):
         vehicle = realism_for_key(settings.realism, model, params.base_mass.dtype, key)
@@ -134,14 +142,22 @@ def sampled_loop_growth(model, settings, draws, nominal, gains, batched):
 
     axes = (0, Scenario(reference=None, disturbance=0), 0)
     result = jax.jit(jax.vmap(one, in_axes=axes))(draws.params, batched, draws.noise_key)
-    return np.asarray(result.growth_rate), int(np.asarray(result.window).ravel()[0])
+    rates = np.asarray(result.growth_rates)  # (B, T), nan after a flight failed
+    by_time = np.max(np.where(np.isnan(rates), -np.inf, rates), axis=0)
+    flown = ~np.isnan(rates).any(axis=1)
+    return np.asarray(result.growth_rate), by_time, np.asarray(result.times)[0], int(np.asarray(result.window).ravel()[0]), flown
 
 
-def format_growth(growth, realism: str, period: float, window: int) -> str:
+def format_growth(growth, by_time, starts, flown, realism: str, period: float, window: int) -> str:
     stable = int(np.sum(growth < 0))
-    verdict = "stable on every draw" if stable == len(growth) else f"UNSTABLE on {len(growth) - stable} draws"
-    return (f"sampled loop ({realism}, period {period:g} s, {window}-period window): slowest mode's growth rate "
-            f"max {np.max(growth):+.3g} /s, median {np.median(growth):+.3g} /s over {len(growth)} draws; {verdict}")
+    failed = int(np.sum(~flown))
+    verdict = "decays on every draw" if stable == len(growth) else f"UNSTABLE on {len(growth) - stable} draws"
+    if failed:
+        verdict += f"; {failed} flights failed before the last window"
+    worst = int(np.argmax(by_time))
+    return (f"sampled loop ({realism}, period {period:g} s, {window}-period windows at {len(starts)} times "
+            f"0-{starts[-1]:g} s): slowest mode's growth rate max {np.max(growth):+.3g} /s (at t = "
+            f"{starts[worst]:g} s), median {np.median(growth):+.3g} /s over {len(growth)} draws; {verdict}")
 
 
 def format_table(checks) -> str:

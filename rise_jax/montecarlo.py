@@ -231,7 +231,9 @@ def run_montecarlo(
         mesh = batch_rollout.mesh
     mesh = draw_mesh() if mesh is None else mesh
     n_dev = mesh.devices.size
-    size = padded_chunk(chunk, n_dev)
+    # A chunk larger than the run would only simulate padding: every draw's key depends on
+    # its index alone, so the results do not depend on the chunk.
+    size = padded_chunk(min(chunk, n_draws), n_dev)
     split, same = NamedSharding(mesh, PartitionSpec(AXIS)), NamedSharding(mesh, PartitionSpec())
     dtype = jnp.asarray(nominal.base_mass).dtype
     cast = lambda tree: jax.tree.map(lambda x: np.asarray(x, dtype), tree)  # noqa: E731

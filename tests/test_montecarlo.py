@@ -136,6 +136,16 @@ def test_chunk_split_and_key_type_do_not_change_results(problem, runner, mc6):
         _assert_trees_equal(r3.draws, jax.tree.map(lambda x: x[:3], mc6.draws))
 
 
+def test_a_chunk_larger_than_the_run_simulates_no_padding(problem, runner, mc6):
+    """2 draws with a chunk of 100 000: the batch is the 2 draws (padded to the devices), with
+    the 6-draw run's bits."""
+    model, nominal, gains, scenario, settings = problem
+    r2 = run_montecarlo(model, "rise", nominal, gains, scenario, SPEC, jax.random.PRNGKey(SEED), 2, settings,
+                        100_000, batch_rollout=runner)  # fmt: skip
+    assert r2.chunk == padded_chunk(2, r2.n_devices) and len(np.asarray(r2.metrics.status)) == 2
+    _assert_trees_equal(r2.metrics, jax.tree.map(lambda x: x[:2], mc6.metrics))
+
+
 def test_divergent_draws_fail_alone(problem, runner, mc6):
     """Absurd errors in two draws of a chunk -- draw 3's link 1 x20 heavier, draw 1's link 2 x10 --
     make them fail mid-run (status + step); draws 0 and 2 are bit-for-bit unchanged. A

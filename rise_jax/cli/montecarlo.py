@@ -159,7 +159,7 @@ def build_summary(args, spec, tolerances, results, settings, gains) -> dict:
             "uncertainty": dataclasses.asdict(spec),
             "seed": args.seed,
             "key": f"fold_in(PRNGKey({args.seed}), draw)",
-            "chunk": args.chunk,
+            "chunk": min(args.chunk, args.draws),
             **settings_dict(settings),
             "disturbance": not args.no_disturbance,
             "dtype": "float32" if args.float32 else "float64",

@@ -9,7 +9,7 @@ control period (:func:`rise_jax.rollout.make_closed_loop`),
 
 with every part's own state in x: the RISE integral and the command filter, the sensors'
 holds and delay lines, the Kalman filters, the rotor thrusts and joint torques. Its
-Jacobian over a window of N periods from the start of a scenario,
+Jacobian over a window of N periods from a state the loop is in,
 
     Phi = dF_{N-1}/dx ... dF_1/dx dF_0/dx     (forward mode through the rollout's own code),
 
@@ -26,8 +26,11 @@ dynamics. States that only carry themselves (e2(0), a constant of the controller
 eigenvalue of exactly 1 that is not a mode of the loop; they are found from Phi (a row
 equal to the unit row) and left out. The exact sign has derivative 0, so the RISE sign
 term enters as the bounded input it is; with the smooth sign, its slope 1/eps is in the
-map. The analysis is local (small errors about the scenario's start, no saturation
-events in the window): a screening of the loop, not a proof about large excursions.
+map. The analysis is local (small errors about the window's starting state, no
+saturation events in the window): a screening of the loop, not a proof about large
+excursions. A loop that decays at rest may grow once the arm moves and the rotors work,
+so windows can start along the flight (``every``, ``count`` of :func:`make_loop_spectrum`),
+the loop flown between them by the rollout's own periods.
 """
 
 from __future__ import annotations

@@ -49,10 +49,27 @@ of ``offset``/``terms`` (not together with them), a reference channel has one of
   with ``t`` and ``value``, handy for long lists): times (s) and values (channel units),
   the same number of each, at least 2, times strictly increasing;
 * ``csv = "file.csv"``: a path relative to the scenario file, a UTF-8 text file whose
-  first row is the header ``t,value`` and every further row two numbers (time in s,
-  value in channel units), times strictly increasing, at least 2 rows.
+  first row is the header ``t,value`` (``time`` is accepted for ``t``) and every further
+  row two numbers (time in s, value in channel units), times strictly increasing, at
+  least 2 rows;
 
-The channel is the clamped interpolating spline of degree 7 through the samples
+and optionally ``interpolation = "smooth" | "stop" | "monotone"`` (default "smooth"),
+how the samples are joined (:mod:`rise_jax.splines` gives the details and the proofs):
+
+* ``"smooth"``: described next; C^6, can overshoot between samples.
+* ``"stop"``: on each interval the degree-7 rest-to-rest step; velocity, acceleration
+  and jerk are 0 at every sample. C^3, monotone between two samples.
+* ``"monotone"``: degree-7 Hermite with PCHIP slopes (capped at 1.8 times the adjacent
+  secants; 0 at a local extremum of the data and at both ends), acceleration and jerk 0
+  at every sample. C^3, monotone between two samples, so it never leaves their range.
+
+All three are accepted on every reference channel: the controller reads q_d, q_d',
+q_d'' and takes the derivatives of eq. (9)'s roll_d, pitch_d from its command filter, so
+C^2 is what it needs. The theory check's N_d reaches the fifth derivative of x, y, z; with
+"stop" or "monotone" on a CoM channel the fourth already jumps at every sample, so use
+"smooth" there for a scenario whose gain conditions are checked.
+
+The "smooth" channel is the clamped interpolating spline of degree 7 through the samples
 (:mod:`rise_jax.splines`): it passes through every sample, its derivatives up to order 6
 are continuous between the first and last sample time (the controller needs order 2,
 the theory check's N_d' order 6), and derivatives 1-3 are zero at both ends. Before the
@@ -63,22 +80,32 @@ The clamped ends bring the spline to rest at the first and last sample: data tha
 still moving there is bent over the first few intervals (it still passes through every
 sample), so start a moving reference's samples well before 0. Like any interpolating
 spline it can overshoot between samples (waypoints 0, 0.5, 0.5 at 0, 2, 5 s peak at
-0.68 near 2.9 s); add samples where it must stay put. A scenario with data channels has a
+0.68 near 2.9 s, ``pytest -n 0 tests/test_splines.py -k overshoot``); use "stop" or
+"monotone", or add samples, where it must stay within the data. A scenario with data channels has a
 :class:`~rise_jax.references.Reference` reference (sinusoid channels plus spline
 channels) instead of a plain :class:`~rise_jax.references.Sinusoids`.
 
 **End effector.** Instead of joint channels, a scenario may give the tool's world path
-(the model's ``[tool]`` point, m) as waypoints; the joints then come from inverse
-kinematics (:mod:`rise_jax.inverse_kinematics`), and loading needs the arm
+(the model's ``[tool]`` point, m) as waypoints or a CSV file; the joints then come from
+inverse kinematics (:mod:`rise_jax.inverse_kinematics`), and loading needs the arm
 (``load_scenario(path, n_joints, model=..., nominal=...)``)::
 
     [end_effector]
     waypoints = { t = [0.0, 1.0, 2.0], x = [...], y = [...], z = [...] }
     theta0 = [0.0, 0.6, 0.8]   # optional, rad: the first solve's start (default zeros)
+    interpolation = "smooth"   # optional: "smooth" (default), "stop" or "monotone"
 
-Each coordinate is a degree-7 clamped spline through its waypoints, like a ``waypoints``
-channel. The CoM and yaw reference channels are given as usual; ``joint`` channels are
-not (the IK gives them). The joints are solved for the hover pose (roll = pitch = 0, the
+or, instead of ``waypoints`` (exactly one of the two)::
+
+    [end_effector]
+    csv = "tool.csv"           # relative to this file; header t,x,y,z
+
+The CSV file is read like a channel's: the header row ``t,x,y,z`` (``time`` is accepted
+for ``t``), then four finite numbers per row (s, m, m, m), times strictly increasing, at
+least 2 rows; a header with other columns (an orientation, say) is refused, since only
+the tool position is tracked. Each coordinate is a spline through its samples with the
+given ``interpolation``, like a data channel. The CoM and yaw reference channels are
+given as usual; ``joint`` channels are not (the IK gives them). The joints are solved for the hover pose (roll = pitch = 0, the
 nominal CoM at the reference) on a grid over [0, ``duration``] (the last waypoint time
 when the file gives no duration), and hold their end values after it. A point out of
 reach is a ``ValueError`` naming the first time it fails.
@@ -108,7 +135,7 @@ from rise_jax.references import (
     reference_channel_names,
     sinusoids,
 )
-from rise_jax.splines import DEGREE, MIN_POINTS, interpolating_spline
+from rise_jax.splines import DEGREE, INTERPOLATIONS, MIN_POINTS, interpolating_spline
 from rise_jax.textfiles import finite_number as _number
 from rise_jax.textfiles import read_toml
 
@@ -117,11 +144,13 @@ __all__ = ["load_scenario", "parse_scenario", "shipped_scenario", "SHIPPED_SCENA
 SHIPPED_SCENARIOS = ("paper_circle", "figure_eight")
 
 _TOP_KEYS = ("duration", "reference", "disturbance", "end_effector")
-_END_EFFECTOR_KEYS = ("waypoints", "theta0")
+_END_EFFECTOR_KEYS = ("waypoints", "csv", "theta0", "interpolation")
 _TOOL_WAYPOINT_KEYS = ("t", "x", "y", "z")
 _CHANNEL_KEYS = ("offset", "terms")
 _DATA_KEYS = ("waypoints", "csv")
+_OPTION_KEY = "interpolation"  # with a data channel or [end_effector]: one of INTERPOLATIONS
 _WAYPOINT_KEYS = ("t", "value")
+_CSV_COLUMNS = ("t", "value")  # header of a channel's CSV file
 _TERM_KEYS = ("amplitude", "omega", "frequency_hz", "phase")
 
 
@@ -191,11 +220,11 @@ def parse_scenario(
     }
     scenario = Scenario(reference=built["reference"], disturbance=built["disturbance"])
     if "end_effector" in doc:
-        scenario = _end_effector(doc, scenario, duration, n_joints, model, nominal, fail, dtype)
+        scenario = _end_effector(doc, scenario, duration, n_joints, model, nominal, fail, dtype, base)
     return scenario, duration
 
 
-def _end_effector(doc, scenario, duration, n_joints, model, nominal, fail, dtype) -> Scenario:
+def _end_effector(doc, scenario, duration, n_joints, model, nominal, fail, dtype, base) -> Scenario:
     """The scenario with its joint channels from inverse kinematics of [end_effector]."""
     spec = doc["end_effector"]
     example = "waypoints = { t = [0.0, 2.0], x = [0.0, 0.1], y = [0.0, 0.0], z = [-0.3, -0.3] }"
@@ -203,7 +232,11 @@ def _end_effector(doc, scenario, duration, n_joints, model, nominal, fail, dtype
         fail("top level", "end_effector", f"must be a table [end_effector] with {example}; got {spec!r}")
     for key in spec:
         if key not in _END_EFFECTOR_KEYS:
-            fail("end_effector", key, "unknown key; [end_effector] has only 'waypoints' and 'theta0'")
+            fail(
+                "end_effector",
+                key,
+                "unknown key; [end_effector] has 'waypoints' or 'csv', and optionally 'theta0', 'interpolation'",
+            )
     given = [name for name in reference_channel_names(n_joints)[4:] if name in doc.get("reference", {})]
     if given:
         fail(f"reference.{given[0]}", given[0], "the joints come from [end_effector] (inverse kinematics); remove it")
@@ -216,32 +249,45 @@ def _end_effector(doc, scenario, duration, n_joints, model, nominal, fail, dtype
         )
     if model.n_joints != n_joints:
         fail("top level", "end_effector", f"the model has {model.n_joints} joints, the scenario is for {n_joints}")
-    waypoints = spec.get("waypoints")
-    if not isinstance(waypoints, dict):
-        fail("end_effector", "waypoints", f"missing or not a table; e.g. {example}")
-    for key in waypoints:
-        if key not in _TOOL_WAYPOINT_KEYS:
-            fail("end_effector", f"waypoints.{key}", "unknown key; waypoints have only 't' (s) and 'x', 'y', 'z' (m)")
-    for key in _TOOL_WAYPOINT_KEYS:
-        if key not in waypoints:
-            fail("end_effector", f"waypoints.{key}", f"missing; e.g. {example}")
-    samples = [
-        _parse_waypoints({"t": waypoints["t"], "value": waypoints[c]}, f"end_effector ({c})", fail) for c in "xyz"
-    ]
+    if "waypoints" in spec and "csv" in spec:
+        fail("end_effector", "csv", "give either 'waypoints' or 'csv', not both")
+    interpolation = _interpolation(spec, "end_effector", fail)
+    if "csv" in spec:
+        columns = _read_csv(spec["csv"], "end_effector", fail, base, _TOOL_WAYPOINT_KEYS)
+        samples = [(columns[0], columns[c]) for c in (1, 2, 3)]
+    else:
+        waypoints = spec.get("waypoints")
+        if not isinstance(waypoints, dict):
+            fail("end_effector", "waypoints", f"missing or not a table; e.g. {example}, or csv = 'tool.csv'")
+        for key in waypoints:
+            if key not in _TOOL_WAYPOINT_KEYS:
+                fail(
+                    "end_effector",
+                    f"waypoints.{key}",
+                    "unknown key; waypoints have only 't' (s) and 'x', 'y', 'z' (m)",
+                )
+        for key in _TOOL_WAYPOINT_KEYS:
+            if key not in waypoints:
+                fail("end_effector", f"waypoints.{key}", f"missing; e.g. {example}")
+        samples = [
+            _parse_waypoints({"t": waypoints["t"], "value": waypoints[c]}, f"end_effector ({c})", fail) for c in "xyz"
+        ]
+    source_field = "csv" if "csv" in spec else "waypoints"
     theta0 = None
     if "theta0" in spec:
         values = spec["theta0"]
         if not isinstance(values, list) or len(values) != n_joints:
             fail("end_effector", "theta0", f"must be a list of {n_joints} numbers (rad), got {values!r}")
         theta0 = [_number(v, lambda m: fail("end_effector", "theta0", m)) for v in values]
-    tool = interpolating_spline(samples, DEGREE)
+    tool = interpolating_spline(samples, DEGREE, interpolation=interpolation)
     t_end = duration if duration is not None else samples[0][0][-1]
     if not t_end > 0:
-        fail("end_effector", "waypoints.t", "the last waypoint must be after t = 0 when the file gives no duration")
+        field = "csv" if source_field == "csv" else "waypoints.t"
+        fail("end_effector", field, "the last sample must be after t = 0 when the file gives no duration")
     try:
         reference, _ = end_effector_reference(model, nominal, tool, scenario.reference, t_end, theta0=theta0)
     except ValueError as e:
-        fail("end_effector", "waypoints", str(e))
+        fail("end_effector", source_field, str(e))
     if dtype is not None:
         reference = Reference(*(type(part)(*(a.astype(dtype) for a in part)) for part in reference))
     return scenario._replace(reference=reference)
@@ -255,6 +301,7 @@ def _parse_group(doc, group, names, groups, n_joints, fail, dtype, base) -> Sinu
     offsets = [0.0] * len(names)
     channels: list[list[tuple[float, float, float]]] = [[] for _ in names]
     samples: list[tuple[list[float], list[float]] | None] = [None] * len(names)
+    options: list[str | None] = [None] * len(names)
     for channel, spec in table.items():
         where = f"{group}.{channel}"
         if channel not in names:
@@ -280,11 +327,15 @@ def _parse_group(doc, group, names, groups, n_joints, fail, dtype, base) -> Sinu
                 )
             if len(given_data) > 1:
                 fail(where, "csv", "give either 'waypoints' or 'csv', not both")
+            options[index] = _interpolation(spec, where, fail)
             if given_data[0] == "waypoints":
                 samples[index] = _parse_waypoints(spec["waypoints"], where, fail)
             else:
-                samples[index] = _read_csv(spec["csv"], where, fail, base)
+                t, value = _read_csv(spec["csv"], where, fail, base, _CSV_COLUMNS)
+                samples[index] = (t, value)
             continue
+        if _OPTION_KEY in spec:
+            fail(where, _OPTION_KEY, "is for a data channel ('waypoints' or 'csv'); a sinusoid needs none")
         if "offset" in spec:
             offsets[index] = _number(spec["offset"], lambda m: fail(where, "offset", m))
         terms = spec.get("terms", [])
@@ -298,19 +349,22 @@ def _parse_group(doc, group, names, groups, n_joints, fail, dtype, base) -> Sinu
     waves = sinusoids(channels, offsets, dtype=dtype)
     if all(sample is None for sample in samples):
         return waves
-    return Reference(sinusoids=waves, spline=interpolating_spline(samples, DEGREE, dtype=dtype))
+    spline = interpolating_spline(samples, DEGREE, dtype=dtype, interpolation=options)
+    return Reference(sinusoids=waves, spline=spline)
 
 
 def _check_channel_keys(spec, where, data_allowed, fail):
     for key in spec:
-        if key in _CHANNEL_KEYS or (data_allowed and key in _DATA_KEYS):
+        if key in _CHANNEL_KEYS or (data_allowed and key in (*_DATA_KEYS, _OPTION_KEY)):
             continue
         if key in _DATA_KEYS:
             msg = "waypoints and csv are for reference channels; a disturbance channel is 'offset' and 'terms'"
+        elif key == _OPTION_KEY:
+            msg = "interpolation is for reference data channels; a disturbance channel is 'offset' and 'terms'"
         elif data_allowed:
             msg = (
                 "unknown key; a channel table has only 'offset' and 'terms' (sinusoids), "
-                "or one of 'waypoints' and 'csv' (a spline through data)"
+                "or one of 'waypoints' and 'csv' (a spline through data) with an optional 'interpolation'"
             )
         else:
             msg = "unknown key; a channel table has only 'offset' and 'terms'"
@@ -355,7 +409,17 @@ def _parse_waypoints(spec, where, fail) -> tuple[list[float], list[float]]:
     return t, value
 
 
-def _read_csv(name, where, fail, base) -> tuple[list[float], list[float]]:
+def _interpolation(spec, where, fail) -> str:
+    """The ``interpolation`` option of a data channel or [end_effector] (default "smooth")."""
+    value = spec.get(_OPTION_KEY, "smooth")
+    if not isinstance(value, str) or value not in INTERPOLATIONS:
+        allowed = ", ".join(f"'{o}'" for o in INTERPOLATIONS)
+        fail(where, _OPTION_KEY, f"must be one of {allowed}, got {value!r}")
+    return value
+
+
+def _read_csv(name, where, fail, base, columns) -> list[list[float]]:
+    """The columns of a CSV file with the header ``columns`` (the first one the time, s)."""
     if not isinstance(name, str) or not name.strip():
         fail(where, "csv", f"must be a file name (a string, relative to the scenario file), got {name!r}")
     path = base / name
@@ -373,18 +437,38 @@ def _read_csv(name, where, fail, base) -> tuple[list[float], list[float]]:
     if problem is not None:
         fail(where, "csv", problem)
     rows = [(line, [cell.strip() for cell in row]) for line, row in rows if any(cell.strip() for cell in row)]
-    header = "t,value"
+    header = ",".join(columns)
     if not rows:
         fail(where, "csv", f"{path} is empty; it needs the header row '{header}' and at least {MIN_POINTS} rows")
     line, first = rows[0]
-    if [cell.lower() for cell in first] != ["t", "value"]:
-        fail(where, "csv", f"{path}, line {line}: the first row must be the header '{header}', got {','.join(first)!r}")
-    t, value = [], []
+    names = [cell.lower() for cell in first]
+    if names[:1] == ["time"]:
+        names[0] = "t"
+    if names != list(columns):
+        missing = [c for c in columns if c not in names]
+        extra = [c for c in names if c not in columns]
+        detail = ""
+        if missing:
+            detail = f" (missing column{'s' if len(missing) > 1 else ''} {', '.join(map(repr, missing))})"
+        elif extra:
+            detail = f" (unknown column{'s' if len(extra) > 1 else ''} {', '.join(map(repr, extra))}"
+            detail += "; only these columns are read)"
+        fail(
+            where,
+            "csv",
+            f"{path}, line {line}: the first row must be the header '{header}', got {','.join(first)!r}{detail}",
+        )
+    table: list[list[float]] = [[] for _ in columns]
+    t = table[0]
     for line, row in rows[1:]:
         at = f"{path}, line {line}"
-        if len(row) != 2:
-            fail(where, "csv", f"{at}: expected 2 columns (t, value), got {len(row)}: {','.join(row)!r}")
-        numbers = [_csv_number(cell, f"{at}: column '{c}'", where, fail) for c, cell in zip(("t", "value"), row)]
+        if len(row) != len(columns):
+            fail(
+                where,
+                "csv",
+                f"{at}: expected {len(columns)} columns ({', '.join(columns)}), got {len(row)}: {','.join(row)!r}",
+            )
+        numbers = [_csv_number(cell, f"{at}: column '{c}'", where, fail) for c, cell in zip(columns, row)]
         if t and not numbers[0] > t[-1]:
             fail(
                 where,
@@ -392,11 +476,11 @@ def _read_csv(name, where, fail, base) -> tuple[list[float], list[float]]:
                 f"{at}: t = {numbers[0]:g} is not after the previous row's t = {t[-1]:g}; "
                 "times must be strictly increasing",
             )
-        t.append(numbers[0])
-        value.append(numbers[1])
+        for column, number in zip(table, numbers):
+            column.append(number)
     if len(t) < MIN_POINTS:
         fail(where, "csv", f"{path}: the spline needs at least {MIN_POINTS} rows after the header, got {len(t)}")
-    return t, value
+    return table
 
 
 def _csv_number(cell: str, at: str, where, fail) -> float:

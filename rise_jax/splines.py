@@ -1,7 +1,38 @@
 """Interpolating splines through data, with exact derivatives evaluated in JAX.
 
-A reference channel given as samples (waypoints or a CSV time series) is interpolated by
-a spline of odd degree k = 2r + 1 (default :data:`DEGREE` = 7, r = 3):
+A reference channel given as samples (waypoints or a CSV time series) is interpolated in
+one of three ways (``interpolation`` of :func:`interpolating_spline`, :data:`INTERPOLATIONS`):
+
+========  ======  ==============================  ==================================
+option    degree  continuity on [t_0, t_N]        between two samples
+========  ======  ==============================  ==================================
+smooth    7       C^6                             can overshoot the two samples
+stop      7       C^3 (order 4 jumps at samples)  monotone, at rest at every sample
+monotone  7       C^3 (order 4 jumps at samples)  monotone, moving through samples
+========  ======  ==============================  ==================================
+
+Each passes through every sample exactly, has derivatives 1-3 zero at t_0 and t_N, and
+holds the end values outside [t_0, t_N], so every option is C^3 for all t. Channels of
+different options share one :class:`Spline` (all degree 7).
+
+**What the consumers need.** The controller reads q_d, q_d', q_d'' of every channel
+(``reference.derivatives(t, order=2)`` in cascade.py). Its desired roll/pitch of eq. (9)
+is a function of the virtual input u_u and of T_bar, which contain x_d'', y_d'', z_d''.
+Their derivatives are not taken from the reference: a second-order command filter
+(cascade.py, ``filter_wn``, ``filter_zeta``) driven by eq. (9) supplies roll_d', roll_d'',
+pitch_d', pitch_d'' (its state x2 and x2'), which are continuous whenever its input is.
+So the controller needs C^2 of every channel (for x_d, y_d, z_d that makes the eq. (9)
+attitude, and through the filter its rate and acceleration, continuous). Every option
+gives C^3 and is accepted on every channel. The theory check (theory.py) needs more of
+the CoM channels: its G(t) contains roll_d'' and pitch_d'' of eq. (9) at zero error,
+which reach x_d'''', and N_d = G', N_d' = G'' reach the fifth and sixth derivatives.
+Only "smooth" keeps N_d and N_d' continuous there. With "stop" or "monotone" on x, y or
+z, G jumps at every interior sample, so N_d has an impulse there that the check's sup
+over a time grid does not see: its Lemma 2 bound does not cover such a reference. On
+the joint and yaw channels N_d stays continuous and N_d' jumps at the samples (as for
+the inverse-kinematics joint reference).
+
+**"smooth"**: a spline of odd degree k = 2r + 1 (default :data:`DEGREE` = 7, r = 3):
 
 * it passes through every sample (t_i, y_i) exactly;
 * it is C^(k-1) (C^6 for k = 7) on [t_0, t_N]: derivatives up to order k - 1 are
@@ -27,6 +58,42 @@ polynomial in s = (t - t_i) / h_i in [0, 1] is fixed by the values and the first
 derivatives at both ends (Hermite data); the unknown derivatives at the interior samples
 come from continuity of derivatives r + 1 .. 2r there, a banded linear system.
 
+Like any interpolating spline it can overshoot between unevenly spaced samples:
+waypoints 0, 0.5, 0.5 at t = 0, 2, 5 s peak at 0.68 near 2.9 s
+(``pytest -n 0 tests/test_splines.py -k overshoot``).
+
+**"stop" and "monotone"** (:func:`fit_shape_preserving`): on each interval the
+polynomial of degree 7 in s that matches the values y_i, y_i+1 and the slopes m_i, m_i+1
+and has second and third derivatives 0 at both ends,
+
+    p(s) = y_i + (y_i+1 - y_i) P(s) + h_i m_i A(s) + h_i m_i+1 B(s),
+    P(s) = 35 s^4 - 84 s^5 + 70 s^6 - 20 s^7,
+
+(A, B: the slope columns of the Hermite matrices below). Orders 0-3 agree across a
+sample by construction (the value, the shared slope, 0, 0), so the spline is C^3; order
+4 jumps. "stop" has every slope 0: the rest-to-rest step P on every interval, at rest
+(velocity, acceleration and jerk 0) at every sample. "monotone" takes the PCHIP slopes
+(:func:`monotone_slopes`: the Fritsch-Butland weighted harmonic mean of the adjacent
+secants that ``scipy.interpolate.PchipInterpolator`` uses, 0 at a local extremum of the
+data and at both ends), limited to |m_i| <= M |d| for both adjacent secants d, with
+M = :data:`MONOTONE_SLOPE_LIMIT` = 1.8. The classic Fritsch-Carlson cubic is C^1 only
+(its second derivative, and with it the eq. (9) attitude, jumps at the samples); this
+variant keeps PCHIP's shape preservation at degree 7 and is C^3.
+
+*Why both stay within [min, max] of their two samples.* With d = (y_i+1 - y_i) / h_i and
+the normalised slopes a = m_i / d, b = m_i+1 / d (both in [0, M]: a PCHIP slope is 0 or
+has the sign of both adjacent secants),
+
+    dp/ds = h_i d q(s),   q(s) = 140 s^3 (1-s)^3 + a (1-s)^3 g(s) + b s^3 g(1-s),
+    g(s) = 1 + 3 s + 6 s^2 - 70 s^3.
+
+q is linear in (a, b), so the (a, b) with q >= 0 on [0, 1] form a convex set, which
+contains the square [0, M]^2 if it contains its corners. (0, 0): q = 140 s^3 (1-s)^3.
+(M, 0): q = (1-s)^3 (M (1 + 3 s + 6 s^2) + (140 - 70 M) s^3), every term >= 0 for M <= 2;
+(0, M) by symmetry. (M, M): (1-s)^3 g(s) + s^3 g(1-s) = 1 - 140 u^3 with u = s (1-s) <= 1/4,
+so q = M - (M - 1) 140 u^3 >= M - (M - 1) 35/16, positive for M < 35/19 (0.05 for M = 1.8).
+So p is monotone on every interval and never leaves its two samples' range.
+
 Evaluation (JAX): one ``jnp.searchsorted`` for the interval, Horner's rule in s; the j-th
 derivative differentiates the coefficients (c_m -> m!/(m-j)! c_m) and divides by h^j, so
 no derivative is taken by autodiff. ``jax.jvp`` along t of an evaluated derivative is
@@ -46,7 +113,23 @@ import scipy.linalg
 DEGREE = 7  # spline degree used for scenario files
 MIN_POINTS = 2  # a clamped spline needs two samples (one interval with Hermite ends)
 
-__all__ = ["DEGREE", "MIN_POINTS", "Spline", "check_samples", "fit_clamped", "interpolating_spline"]
+INTERPOLATIONS = ("smooth", "stop", "monotone")  # the ``interpolation`` options, see the module docstring
+HERMITE_DEGREE = 7  # polynomial degree of "stop" and "monotone" (derivatives 0..3 matched at each sample)
+MONOTONE_SLOPE_LIMIT = 1.8  # M: "monotone" slopes satisfy |y_i'| <= M |secant| on both sides (< 35/19)
+
+__all__ = [
+    "DEGREE",
+    "HERMITE_DEGREE",
+    "INTERPOLATIONS",
+    "MIN_POINTS",
+    "MONOTONE_SLOPE_LIMIT",
+    "Spline",
+    "check_samples",
+    "fit_clamped",
+    "fit_shape_preserving",
+    "interpolating_spline",
+    "monotone_slopes",
+]
 
 
 class Spline(NamedTuple):
@@ -246,24 +329,100 @@ def _shift(coeffs, alpha, beta):
     return np.einsum("umc,uc->um", binom * powers, coeffs) * beta[:, None] ** np.arange(k + 1)
 
 
-def interpolating_spline(channels, degree: int = DEGREE, dtype=None) -> Spline:
+def monotone_slopes(t, y) -> np.ndarray:
+    """Sample slopes (N,) of the "monotone" spline: PCHIP's, limited to the degree-7 bound.
+
+    Interior samples take the Fritsch-Butland weighted harmonic mean of the adjacent
+    secants d_{i-1}, d_i (``scipy.interpolate.PchipInterpolator``'s interior slopes, the
+    tests compare them): 0 where the secants differ in sign or one is 0, else
+    (w1 + w2) / (w1 / d_{i-1} + w2 / d_i), w1 = 2 h_i + h_{i-1}, w2 = h_i + 2 h_{i-1}; then
+    |slope| <= M min(|d_{i-1}|, |d_i|), M = :data:`MONOTONE_SLOPE_LIMIT`. The two end
+    slopes are 0 (clamped, like "smooth").
+    """
+    t, y = np.asarray(t, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    h = np.diff(t)
+    d = np.diff(y) / h
+    slopes = np.zeros_like(y)
+    if t.shape[0] > 2:
+        d0, d1, h0, h1 = d[:-1], d[1:], h[:-1], h[1:]
+        same = (np.sign(d0) * np.sign(d1)) > 0
+        w1, w2 = 2.0 * h1 + h0, h1 + 2.0 * h0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mean = np.where(same, (w1 + w2) / (w1 / d0 + w2 / d1), 0.0)
+        limit = MONOTONE_SLOPE_LIMIT * np.minimum(np.abs(d0), np.abs(d1))
+        slopes[1:-1] = np.sign(mean) * np.minimum(np.abs(mean), limit)
+    return slopes
+
+
+def fit_shape_preserving(t, y, interpolation: str = "stop") -> tuple[np.ndarray, np.ndarray]:
+    """Piecewise degree-7 Hermite interpolant through (t, y): (breaks (N,), coeffs (N - 1, 8)).
+
+    On each interval the polynomial matches the values and the slopes at both ends and has
+    second and third derivatives 0 there; the slopes are 0 ("stop") or
+    :func:`monotone_slopes` ("monotone"). Same layout as :func:`fit_clamped`.
+    """
+    if interpolation not in ("stop", "monotone"):
+        raise ValueError(f"shape-preserving interpolation is 'stop' or 'monotone', got {interpolation!r}")
+    problem = check_samples(t, y)
+    if problem is not None:
+        raise ValueError(problem)
+    t, y = np.asarray(t, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    h = np.diff(t)
+    left, right = _hermite_matrices((HERMITE_DEGREE - 1) // 2)
+    # c = y_i e_0 + (y_i+1 - y_i) P + h y_i' A + h y_i+1' B, with P the rest-to-rest step
+    # 35 s^4 - 84 s^5 + 70 s^6 - 20 s^7 (column 0 of H_right) and A, B the slope columns.
+    step, at_left, at_right = right[:, 0], left[:, 1], right[:, 1]
+    coeffs = np.diff(y)[:, None] * step[None, :]
+    if interpolation == "monotone":
+        slopes = monotone_slopes(t, y)
+        coeffs += (h * slopes[:-1])[:, None] * at_left[None, :] + (h * slopes[1:])[:, None] * at_right[None, :]
+    coeffs[:, 0] = y[:-1]
+    return t, coeffs
+
+
+def _fit(t, y, interpolation: str, degree: int):
+    if interpolation == "smooth":
+        return fit_clamped(t, y, degree)
+    return fit_shape_preserving(t, y, interpolation)
+
+
+def _interpolations(interpolation, n_channels: int) -> list[str]:
+    """One option per channel from a string or a sequence (None entries: "smooth")."""
+    options = [interpolation] * n_channels if isinstance(interpolation, str) else list(interpolation)
+    if len(options) != n_channels:
+        raise ValueError(f"interpolation: got {len(options)} options for {n_channels} channels")
+    options = ["smooth" if o is None else o for o in options]
+    for o in options:
+        if o not in INTERPOLATIONS:
+            raise ValueError(f"unknown interpolation {o!r}; choose one of {', '.join(map(repr, INTERPOLATIONS))}")
+    return options
+
+
+def interpolating_spline(channels, degree: int = DEGREE, dtype=None, interpolation="smooth") -> Spline:
     """A :class:`Spline` of ``len(channels)`` channels; each entry is ``(t, y)`` or None (zero).
 
-    Every channel is :func:`fit_clamped` on its own samples and re-expressed exactly on
-    the union of all channels' sample times (outside its own range it holds its end
-    values), so evaluation needs a single interval search.
+    ``interpolation``: "smooth" (:func:`fit_clamped` of ``degree``), "stop" or "monotone"
+    (:func:`fit_shape_preserving`, degree 7), or a sequence with one option per channel.
+    Every channel is fitted on its own samples and re-expressed exactly on the union of
+    all channels' sample times (outside its own range it holds its end values), so
+    evaluation needs a single interval search. The table's degree is the largest of the
+    channels' (``degree`` when every channel is "smooth"); lower-degree polynomials are
+    padded with zero coefficients.
     """
-    fits = [None if c is None else fit_clamped(c[0], c[1], degree) for c in channels]
+    options = _interpolations(interpolation, len(channels))
+    fits = [None if c is None else _fit(c[0], c[1], o, degree) for c, o in zip(channels, options)]
     given = [f for f in fits if f is not None]
     if not given:
         breaks = np.array([0.0, 1.0])
     else:
         breaks = np.unique(np.concatenate([b for b, _ in given]))
-    table = np.zeros((len(channels), breaks.shape[0] - 1, degree + 1))
+    width = max([degree + 1] + [coeffs.shape[-1] for _, coeffs in given])
+    table = np.zeros((len(channels), breaks.shape[0] - 1, width))
     for c, fit in enumerate(fits):
         if fit is None:
             continue
         own, coeffs = fit
+        coeffs = np.pad(coeffs, ((0, 0), (0, width - coeffs.shape[-1])))
         first, last = coeffs[0, 0], float(np.asarray(channels[c][1], dtype=np.float64)[-1])
         if own.shape == breaks.shape and np.array_equal(own, breaks):
             table[c] = coeffs

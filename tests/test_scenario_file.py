@@ -2,11 +2,15 @@
 
 import math
 import re
+from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import rise_jax
+from rise_jax.inverse_kinematics import hover_tool_position
 from rise_jax.references import (
     Sinusoids,
     disturbance_channel_names,
@@ -20,8 +24,11 @@ from rise_jax.scenario_file import (
     parse_scenario,
     shipped_scenario,
 )
+from rise_jax.splines import interpolating_spline
 
 TIMES = [0.0, 0.37, 1.0, 2.5, 4.9, 7.3, 12.0]
+DATA = Path(__file__).parent / "data"
+THETA0 = [0.0, 0.6, 0.8]  # rad, a reachable pose of tests/data/arm3_tool.toml
 
 
 def write(tmp_path, text, name="scenario.toml"):
@@ -228,6 +235,148 @@ def test_shipped_scenarios_load_for_other_arms(name):
 def test_unknown_shipped_scenario():
     with pytest.raises(ValueError, match="figure_eight"):
         shipped_scenario("square")
+
+
+# ---------------------------------------------------------------- data options, end effector from CSV
+
+
+@pytest.fixture(scope="module")
+def tool_arm():
+    """(model, nominal) of the inverse-kinematics tests' 3-joint arm with a tool."""
+    return rise_jax.load_model(DATA / "arm3_tool.toml")
+
+
+def test_interpolation_key_per_channel(tmp_path):
+    """Each data channel gets its own option (default "smooth"), in one Spline."""
+    (tmp_path / "y.csv").write_text("t,value\n0.0,0.0\n0.3,0.2\n2.0,0.25\n2.4,-0.1\n")
+    text = """
+[reference.x]
+waypoints = { t = [0.0, 0.4, 3.0], value = [0.0, 0.5, 0.5] }
+interpolation = "stop"
+
+[reference.y]
+csv = "y.csv"
+interpolation = "monotone"
+
+[reference.yaw]
+waypoints = { t = [0.0, 1.0, 2.0], value = [0.0, 0.3, -0.1] }
+"""
+    scenario, _ = load_scenario(write(tmp_path, text), n_joints=1)
+    x = ([0.0, 0.4, 3.0], [0.0, 0.5, 0.5])
+    y = ([0.0, 0.3, 2.0, 2.4], [0.0, 0.2, 0.25, -0.1])
+    yaw = ([0.0, 1.0, 2.0], [0.0, 0.3, -0.1])
+    want = interpolating_spline([x, y, None, yaw, None], interpolation=["stop", "monotone", None, "smooth", None])
+    for a, b in zip(scenario.reference.spline, want):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def _circle_csv(path, model, nominal, times, radius=0.02):
+    """A vertical circle (x-z) through the tool's hover position at THETA0; returns (3, T) m."""
+    p0 = np.asarray(hover_tool_position(model, nominal, jnp.asarray(THETA0), jnp.zeros(3), 0.0))
+    angle = 2.0 * np.pi * times / times[-1]
+    points = p0[:, None] + radius * np.stack([1.0 - np.cos(angle), 0.0 * angle, np.sin(angle)])  # towards the CoM
+    rows = "".join(f"{t:.17g},{x:.17g},{y:.17g},{z:.17g}\n" for t, (x, y, z) in zip(times, points.T))
+    path.write_text("t,x,y,z\n" + rows)
+    return points
+
+
+@pytest.mark.parametrize("interpolation", ["smooth", "monotone"])
+def test_end_effector_csv_round_trips_through_ik(tool_arm, tmp_path, interpolation):
+    """[end_effector] csv: a densely sampled circle of 2 cm radius; the hover pose's tool at every
+    CSV time is the CSV position to 1e-9 m (the IK tolerance)."""
+    model, nominal = tool_arm
+    times = np.linspace(0.0, 0.8, 41)
+    points = _circle_csv(tmp_path / "tool.csv", model, nominal, times)
+    text = f"""duration = 0.8
+
+[end_effector]
+csv = "tool.csv"
+theta0 = {THETA0}
+interpolation = "{interpolation}"
+"""
+    scenario, duration = load_scenario(write(tmp_path, text, "ee.toml"), 3, model=model, nominal=nominal)
+    assert duration == 0.8
+    ref = jax.vmap(scenario.reference)(jnp.asarray(times))
+    tool = jax.vmap(lambda r: hover_tool_position(model, nominal, r[4:], r[:3], r[3]))(ref)
+    error = np.abs(np.asarray(tool) - points.T).max()
+    assert error <= 1e-9, error
+
+
+EE_BAD = {
+    "ee_both": (
+        'waypoints = { t = [0, 1], x = [0, 0], y = [0, 0], z = [0, 0] }\ncsv = "tool.csv"\n',
+        "t,x,y,z\n0,0,0,0\n1,0,0,0\n",
+        r"end_effector: field 'csv': give either 'waypoints' or 'csv', not both",
+    ),
+    "ee_unknown_interpolation": (
+        'csv = "tool.csv"\ninterpolation = "pchip"\n',
+        "t,x,y,z\n0,0,0,0\n1,0,0,0\n",
+        r"end_effector: field 'interpolation': must be one of 'smooth', 'stop', 'monotone', got 'pchip'",
+    ),
+    "ee_csv_missing_column": (
+        'csv = "tool.csv"\n',
+        "t,x,y\n0,0,0\n1,0,0\n",
+        r"end_effector: field 'csv': .*tool\.csv, line 1: the first row must be the header 't,x,y,z', "
+        r"got 't,x,y' \(missing column 'z'\)",
+    ),
+    "ee_csv_orientation_column": (
+        'csv = "tool.csv"\n',
+        "t,x,y,z,roll\n0,0,0,0,0\n1,0,0,0,0\n",
+        r"field 'csv': .*tool\.csv, line 1: the first row must be the header 't,x,y,z', got 't,x,y,z,roll' "
+        r"\(unknown column 'roll'; only these columns are read\)",
+    ),
+    "ee_csv_nan": (
+        'csv = "tool.csv"\n',
+        "t,x,y,z\n0,0,0,0\n1,0,nan,0\n",
+        r"end_effector: field 'csv': .*tool\.csv, line 3: column 'y' must be finite, got 'nan'",
+    ),
+    "ee_csv_not_increasing": (
+        'csv = "tool.csv"\n',
+        "time,x,y,z\n0,0,0,0\n1,0,0,0\n1,0,0,0\n",
+        r"field 'csv': .*tool\.csv, line 4: t = 1 is not after the previous row's t = 1",
+    ),
+    "ee_csv_short_row": (
+        'csv = "tool.csv"\n',
+        "t,x,y,z\n0,0,0,0\n1,0,0\n",
+        r"field 'csv': .*tool\.csv, line 3: expected 4 columns \(t, x, y, z\), got 3",
+    ),
+    "ee_neither": ("theta0 = [0.0, 0.6, 0.8]\n", None, r"end_effector: field 'waypoints': missing or not a table"),
+}
+CHANNEL_BAD = {
+    "unknown_interpolation": (
+        '[reference.x]\nwaypoints = { t = [0, 1], value = [0, 1] }\ninterpolation = "linear"\n',
+        r"reference\.x: field 'interpolation': must be one of 'smooth', 'stop', 'monotone', got 'linear'",
+    ),
+    "interpolation_not_string": (
+        "[reference.x]\nwaypoints = { t = [0, 1], value = [0, 1] }\ninterpolation = 3\n",
+        r"reference\.x: field 'interpolation': must be one of .*got 3",
+    ),
+    "interpolation_on_sinusoid": (
+        '[reference.x]\noffset = 1.0\ninterpolation = "stop"\n',
+        r"reference\.x: field 'interpolation': is for a data channel",
+    ),
+    "interpolation_on_disturbance": (
+        '[disturbance.x]\noffset = 1.0\ninterpolation = "stop"\n',
+        r"disturbance\.x: field 'interpolation': interpolation is for reference data channels",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(EE_BAD) + sorted(CHANNEL_BAD))
+def test_bad_interpolation_or_end_effector_csv(tool_arm, tmp_path, case):
+    model, nominal = tool_arm
+    if case in EE_BAD:
+        body, csv_text, pattern = EE_BAD[case]
+        if csv_text is not None:
+            (tmp_path / "tool.csv").write_text(csv_text)
+        text = "[end_effector]\n" + body
+    else:
+        text, pattern = CHANNEL_BAD[case]
+    path = write(tmp_path, text, f"{case}.toml")
+    with pytest.raises(ValueError, match=pattern) as info:
+        load_scenario(path, 3, model=model, nominal=nominal)
+    message = str(info.value)
+    assert message.startswith(f"{path}: ") and "\n" not in message
 
 
 # ---------------------------------------------------------------- bad files

@@ -13,13 +13,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy.interpolate import make_interp_spline
+from scipy.interpolate import PchipInterpolator, make_interp_spline
 
 from rise_jax.gains import default_gains
 from rise_jax.references import Reference, Sinusoids, sinusoids
 from rise_jax.rollout import OK, SimSettings, make_rollout
 from rise_jax.scenario_file import load_scenario, parse_scenario
-from rise_jax.splines import DEGREE, Spline, fit_clamped, interpolating_spline
+from rise_jax.splines import (
+    DEGREE,
+    MONOTONE_SLOPE_LIMIT,
+    Spline,
+    fit_clamped,
+    fit_shape_preserving,
+    interpolating_spline,
+    monotone_slopes,
+)
 
 DATA = Path(__file__).parent / "data"
 RNG_TIMES = np.array([0.0, 0.3, 1.1, 1.5, 2.9, 3.2, 4.0])
@@ -174,6 +182,158 @@ def test_fit_rejects_bad_samples():
         fit_clamped([0.0], [1.0])
     with pytest.raises(ValueError, match="odd"):
         fit_clamped([0.0, 1.0], [0.0, 1.0], degree=4)
+
+
+# ---------------------------------------------------------------- shape-preserving options
+
+SHAPED = ("stop", "monotone")
+# Unevenly spaced waypoints (shortest interval 0.4 s, longest 3.2 s: ratio 8) on three axes.
+UNEVEN_T = np.array([0.0, 0.4, 2.4, 2.8, 6.0])
+UNEVEN_Y = np.array(
+    [
+        [0.0, 0.5, 0.6, 1.0, 1.2],
+        [0.0, 0.3, -0.2, -0.2, 0.4],
+        [1.0, 1.0, 0.2, 0.25, 0.25],
+    ]
+)
+
+
+def uneven(interpolation):
+    return interpolating_spline([(UNEVEN_T, y) for y in UNEVEN_Y], interpolation=interpolation)
+
+
+def excursion(spline, t, y, per_interval=2001):
+    """Largest distance (C,) of the spline outside [min, max] of each interval's two samples."""
+    worst = np.zeros(y.shape[0])
+    for i in range(len(t) - 1):
+        times = np.linspace(t[i], t[i + 1], per_interval)
+        values = evaluate(spline, times, 0)[:, 0, :].T  # (C, T)
+        lo, hi = np.minimum(y[:, i], y[:, i + 1]), np.maximum(y[:, i], y[:, i + 1])
+        out = np.maximum(values.max(axis=1) - hi, lo - values.min(axis=1))
+        worst = np.maximum(worst, out)
+    return worst
+
+
+def test_overshoot_smooth_but_not_stop_or_monotone():
+    """The "smooth" spline leaves the waypoints' range (the module docstring's example: a peak of 0.68
+    near 2.9 s); "stop" and "monotone" stay within every pair of waypoints on every axis."""
+    times = np.linspace(0.0, 5.0, 5001)
+    doc = evaluate(spline_of(np.array([0.0, 2.0, 5.0]), np.array([0.0, 0.5, 0.5])), times, 0)[:, 0, 0]
+    assert round(doc.max(), 2) == 0.68 and round(times[doc.argmax()], 1) == 2.9, (doc.max(), times[doc.argmax()])
+    ratio = np.diff(UNEVEN_T).max() / np.diff(UNEVEN_T).min()
+    assert ratio >= 5
+    smooth = excursion(uneven("smooth"), UNEVEN_T, UNEVEN_Y)
+    assert smooth.min() > 0.1, smooth  # every axis; measured: 4.2, 2.5, 0.26 past the range
+    for option in SHAPED:
+        worst = excursion(uneven(option), UNEVEN_T, UNEVEN_Y)
+        assert worst.max() <= 1e-12, (option, worst)
+
+
+def test_shape_preserving_hits_every_waypoint_and_is_c3():
+    """Orders 0-3 agree from both sides of every sample, order 4 jumps; "stop" is at rest
+    (orders 1-3 zero) at every sample, "monotone" has its PCHIP slope and orders 2-3 zero."""
+    for option in SHAPED:
+        spline = uneven(option)
+        np.testing.assert_allclose(evaluate(spline, UNEVEN_T, 0)[:, 0].T, UNEVEN_Y, rtol=0, atol=1e-12)
+        knots = UNEVEN_T[1:-1]
+        left = evaluate(spline, left_limit(knots), 4)
+        right = evaluate(spline, knots, 4)
+        jump = np.abs(left - right) / np.maximum(1.0, np.abs(right))
+        assert jump[:, :4].max() <= 1e-9, (option, jump.max(axis=(0, 2)))
+        assert jump[:, 4].max() > 1e-2, option
+        assert np.abs(right[:, 2:4]).max() <= 1e-9, option
+        slopes = np.stack([monotone_slopes(UNEVEN_T, y) for y in UNEVEN_Y], axis=-1)[1:-1]
+        want = np.zeros_like(slopes) if option == "stop" else slopes
+        np.testing.assert_allclose(right[:, 1], want, rtol=0, atol=1e-12, err_msg=option)
+        assert option == "stop" or np.abs(slopes).max() > 0.05  # "monotone" moves through samples
+        ends = evaluate(spline, [UNEVEN_T[0], left_limit(UNEVEN_T[-1])], 3)
+        assert np.abs(ends[:, 1:]).max() <= 1e-9, option  # clamped ends, like "smooth"
+
+
+def test_monotone_slopes_are_pchip_limited():
+    """Interior slopes are scipy's PchipInterpolator slopes, capped at M times the smaller
+    adjacent secant; the cap is hit on some samples of this data and not on others."""
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.05, 2.0, 60))
+    y = np.cumsum(rng.normal(size=60))
+    pchip = PchipInterpolator(t, y)(t, nu=1)[1:-1]
+    d = np.diff(y) / np.diff(t)
+    cap = MONOTONE_SLOPE_LIMIT * np.minimum(np.abs(d[:-1]), np.abs(d[1:]))
+    mine = monotone_slopes(t, y)
+    np.testing.assert_allclose(mine[1:-1], np.sign(pchip) * np.minimum(np.abs(pchip), cap), rtol=1e-13, atol=1e-15)
+    assert mine[0] == mine[-1] == 0.0
+    capped = np.abs(pchip) > cap
+    assert capped.any() and (~capped & (pchip != 0)).any()
+
+
+def test_monotone_degree_7_bound():
+    """The module docstring's proof: q = dp/ds / (h d) >= 0 on [0, 1] at the corners of
+    [0, M]^2, with minimum M - (M - 1) 35/16 at (M, M); just above 35/19 it turns negative.
+    Then random data: every interval of the fitted spline is monotone between its samples."""
+    s = np.linspace(0.0, 1.0, 100001)
+    g = lambda x: 1 + 3 * x + 6 * x**2 - 70 * x**3
+    q = lambda a, b: 140 * (s * (1 - s)) ** 3 + a * (1 - s) ** 3 * g(s) + b * s**3 * g(1 - s)
+    m = MONOTONE_SLOPE_LIMIT
+    # q is the fitted polynomial's derivative: one interval with slopes a d, b d.
+    _, coeffs = fit_shape_preserving([0.0, 1.0, 2.0], [0.0, 1.0, 2.0], "monotone")
+    derivative = np.polynomial.polynomial.polyder(coeffs[0])
+    np.testing.assert_allclose(np.polynomial.polynomial.polyval(s, derivative), q(0, 1), rtol=0, atol=1e-12)
+    for a, b in ((0, 0), (m, 0), (0, m)):
+        assert q(a, b).min() >= -1e-12, (a, b)
+    np.testing.assert_allclose(q(m, m).min(), m - (m - 1) * 35 / 16, rtol=1e-9)  # 0.05
+    assert q(35 / 19 + 1e-3, 35 / 19 + 1e-3).min() < 0
+    rng = np.random.default_rng(11)
+    for trial in range(20):
+        t = np.cumsum(rng.choice([0.05, 0.3, 2.0], size=12))  # spacing ratios up to 40
+        y = np.cumsum(rng.choice([0.0, 0.01, 1.0, -1.0], size=(3, 12)), axis=1)
+        worst = excursion(interpolating_spline([(t, row) for row in y], interpolation="monotone"), t, y, 401)
+        assert worst.max() <= 1e-12, (trial, worst)
+
+
+@pytest.mark.parametrize("option", SHAPED)
+def test_shape_preserving_derivatives_and_autodiff(option):
+    """Order j = central difference of order j - 1; jax.grad of the value along t is the
+    spline's own first derivative (inside intervals and, from the right, at samples)."""
+    spline = uneven(option)
+    h = 1e-5
+    s = inner_points(UNEVEN_T)
+    exact, plus, minus = (evaluate(spline, x, 4) for x in (s, s + h, s - h))
+    fd = (plus[:, :-1] - minus[:, :-1]) / (2 * h)
+    relative = np.abs(fd - exact[:, 1:]) / np.maximum(1.0, np.abs(exact[:, 1:]))
+    assert relative.max() <= 1e-6, relative.max(axis=(0, 2))
+    times = np.concatenate([s, UNEVEN_T[:-1]])
+    grads = jax.jit(jax.vmap(jax.jacfwd(spline)))(jnp.asarray(times))
+    rev = jax.jit(jax.vmap(lambda x: jax.grad(lambda u: spline(u)[1])(x)))(jnp.asarray(times))
+    first = evaluate(spline, times, 1)[:, 1]
+    np.testing.assert_allclose(np.asarray(grads), first, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(rev), first[:, 1], rtol=1e-12, atol=1e-12)
+
+
+def test_options_share_one_table_and_smooth_is_unchanged():
+    """Channels of different options in one Spline each equal their own fit; the default
+    is "smooth", bit for bit; a bad option is a ValueError listing the allowed values."""
+    a = (np.array([0.0, 1.0, 2.5]), np.array([1.0, 2.0, 0.5]))
+    b = (np.array([0.5, 0.8, 1.7, 3.0, 3.5]), np.array([0.0, -1.0, 0.3, 0.3, 2.0]))
+    options = ["stop", None, "monotone", "smooth"]
+    mixed = interpolating_spline([a, None, b, b], interpolation=options)
+    assert mixed.coeffs.shape == (4, 7, DEGREE + 1)
+    times = np.concatenate([np.linspace(-0.5, 4.0, 91), a[0], b[0], left_limit(a[0]), left_limit(b[0])])
+    got = evaluate(mixed, times, 3)
+    for c, data, option in ((0, a, "stop"), (2, b, "monotone"), (3, b, "smooth")):
+        want = evaluate(interpolating_spline([data], interpolation=option), times, 3)[:, :, 0]
+        np.testing.assert_allclose(got[:, :, c], want, rtol=1e-10, atol=1e-10, err_msg=option)
+    assert np.all(got[:, :, 1] == 0.0)
+    for degree in (5, 7):
+        default = interpolating_spline([a, b], degree)
+        smooth = interpolating_spline([a, b], degree, interpolation="smooth")
+        for x, y in zip(default, smooth):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        assert default.coeffs.shape[-1] == degree + 1
+    assert interpolating_spline([a, b], 5, interpolation=["smooth", "stop"]).coeffs.shape[-1] == 8  # padded
+    with pytest.raises(ValueError, match=r"unknown interpolation 'linear'; choose one of 'smooth', 'stop', 'monotone'"):
+        interpolating_spline([a], interpolation="linear")
+    with pytest.raises(ValueError, match="2 options for 1 channels"):
+        interpolating_spline([a], interpolation=["stop", "stop"])
 
 
 # ---------------------------------------------------------------- scenario files

@@ -14,15 +14,18 @@ import json
 import warnings
 from importlib import resources
 from pathlib import Path
+from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from rise_jax.controllers import CONTROLLERS, gain_spec
 from rise_jax.controllers.spec import channel_names
-from rise_jax.dynamics import zero_pose_mass_diagonal
+from rise_jax.dynamics import mass_matrix, zero_pose_mass_diagonal
 from rise_jax.model import paper_model
 from rise_jax.output_files import write_text
+from rise_jax.references import paper_scenario
 
 # Derived from the controller modules' GAIN_SPECs (rise_jax.controllers.spec).
 GAIN_SPECS: dict[str, dict[str, str]] = {name: gain_spec(name).groups for name in CONTROLLERS}
@@ -175,13 +178,143 @@ def _shipped(controller: str) -> dict:
     return validate_gains(controller, json.loads(text), PAPER_JOINTS, source=DEFAULT_FILES[controller])
 
 
-def channel_inertia(model, params) -> dict[str, np.ndarray]:
-    """Nominal effective inertia of every channel: the mass-matrix diagonal at q = 0.
+# --- effective inertias: the mass-matrix diagonal at the poses the arm is used at ---------
+
+INERTIA_STATISTICS = ("median", "min", "max")
+DEFAULT_INERTIA_STATISTIC = "median"
+RANGE_SAMPLES = 200  # times at which a scenario's joint reference is sampled
+PAPER_RANGE_DURATION = 15.0  # s: the horizon the paper's scenario 2 (Table I's gains) is run over
+
+
+class InertiaRule(NamedTuple):
+    """How the nominal effective inertia of every channel is taken (:func:`channel_inertia`).
+
+    ``poses`` are joint angles (P, n), rad; the base is level at the origin. The inertia of
+    a channel is the ``statistic`` of its mass-matrix diagonal entry over the P poses (for
+    one pose, that pose's entry). ``paper_poses`` (P', 2) are the paper arm's poses under
+    the same rule: the reference that the shipped gains are scaled from.
+    """
+
+    poses: np.ndarray  # (P, n) joint angles, rad
+    statistic: str  # one of INERTIA_STATISTICS (any of them for P = 1)
+    paper_poses: np.ndarray  # (P', 2) joint angles of the paper's arm, rad
+    description: str  # one line for people, e.g. "median over scenario 2's joint range (200 poses)"
+
+
+def zero_pose_rule(n_joints: int) -> InertiaRule:
+    """The arm at q = 0, scaled from the paper's arm at q = 0 (:func:`default_gains`' rule)."""
+    return InertiaRule(np.zeros((1, n_joints)), "median", np.zeros((1, PAPER_JOINTS)), "the zero pose q = 0")
+
+
+def pose_rule(pose) -> InertiaRule:
+    """The arm at one pose (joint angles, rad), scaled from the paper's arm at q = 0.
+
+    Raises:
+        ValueError: a pose that is not a finite 1-D list of numbers.
+    """
+    pose = np.asarray(pose, dtype=np.float64)
+    if pose.ndim != 1 or not np.all(np.isfinite(pose)):
+        raise ValueError(f"a pose is a list of finite joint angles in rad, got {pose.tolist()}")
+    text = ", ".join(f"{v:g}" for v in pose)
+    return InertiaRule(pose[None, :], "median", np.zeros((1, PAPER_JOINTS)), f"the pose q = [{text}] rad")
+
+
+def joint_range_poses(reference, n_joints: int, duration: float, samples: int = RANGE_SAMPLES) -> np.ndarray:
+    """The joint reference q_d(t) at ``samples`` times evenly over [0, duration], (P, n) rad.
+
+    ``reference`` is a scenario's reference (4 + n channels, joints last; a
+    :class:`~rise_jax.references.Sinusoids` or :class:`~rise_jax.references.Reference`).
+    A reference whose joints do not move gives its one pose (P = 1).
+    """
+    times = jnp.linspace(0.0, duration, samples)
+    values = np.asarray(jax.vmap(reference)(times), np.float64)[:, 4 : 4 + n_joints]
+    if values.shape[1] != n_joints:
+        raise ValueError(f"the scenario's reference has {values.shape[1]} joint channels, the arm {n_joints}")
+    if np.all(np.ptp(values, axis=0) <= 1e-12 * (1.0 + np.max(np.abs(values), axis=0))):
+        return values[:1]
+    return values
+
+
+@functools.lru_cache(maxsize=1)
+def _paper_range_poses() -> np.ndarray:
+    return joint_range_poses(paper_scenario(2, PAPER_JOINTS).reference, PAPER_JOINTS, PAPER_RANGE_DURATION)
+
+
+def joint_range_rule(
+    reference, n_joints: int, duration: float, statistic: str = DEFAULT_INERTIA_STATISTIC, name: str = "the scenario"
+) -> InertiaRule:
+    """The ``statistic`` over a scenario's joint range, scaled from the paper's arm under
+    the same statistic over scenario 2's joint range (:data:`PAPER_RANGE_DURATION`).
+
+    Poses: :func:`joint_range_poses`. So the paper's arm on scenario 2 gets the shipped
+    gains under every statistic. Which statistic (``INERTIA_STATISTICS``):
+
+    * ``median`` (the default): the inertia the channel has for most of the run. The
+      control-rate factor of :mod:`rise_jax.control_rate`, c_j = h x (velocity gain /
+      true inertia), holds the force-level gain K_j + rho over the inertia at the
+      current pose. With K_j = K_paper,j (M_stat / M_paper,stat), the K share of c at the
+      range's lightest pose is h K_paper,j / M_paper,stat x (M_stat / M_min): ``min``
+      keeps it at the paper's (never above), ``median`` raises it by M_med / M_min,
+      ``max`` by M_max / M_min. The paper's K_f / M is a few 1/s against a control rate
+      of 1000/s (h K_f / M ~ 0.003 on its joints), so the median keeps c within
+      :data:`~rise_jax.control_rate.CONTROL_RATE_LIMIT` unless M_med / M_min is in the
+      hundreds; on the yaw-first arm of ``tests/test_gains_pose.py`` (M_med / M_min = 52
+      on joint 1) joint 1's largest c over 8 uncertainty draws is 0.72, 0.53 at q = 0
+      (``pytest -n 0 tests/test_gains_pose.py -k control_rate``). ``min`` gives nothing
+      over q = 0 on a range that passes through the pose where the channel is lightest
+      (there: the links hanging straight down).
+    * ``min``: the conservative choice: no pose of the range sees a larger K / M than
+      the paper's arm.
+    * ``max``: the stiffest choice; check it with ``rise-jax check-gains``.
+    """
+    if statistic not in INERTIA_STATISTICS:
+        raise ValueError(f"unknown inertia statistic {statistic!r}; choose one of {', '.join(INERTIA_STATISTICS)}")
+    poses = joint_range_poses(reference, n_joints, duration)
+    if len(poses) == 1:
+        text = ", ".join(f"{v:g}" for v in poses[0])
+        return InertiaRule(poses, statistic, _paper_range_poses(),
+                           f"{name}'s joint reference holds one pose, q = [{text}] rad")  # fmt: skip
+    return InertiaRule(poses, statistic, _paper_range_poses(),
+                       f"{statistic} over {name}'s joint range ({len(poses)} poses)")  # fmt: skip
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _pose_mass_diagonals(model, params, joint_poses):
+    """diag M(q) at every pose, (P, 6 + n); q = (0 base position, level attitude, joint pose)."""
+    dtype = jnp.asarray(params.base_mass).dtype
+    joint_poses = jnp.asarray(joint_poses, dtype)
+    base = jnp.zeros((joint_poses.shape[0], 6), dtype)
+    q = jnp.concatenate([base, joint_poses], axis=1)
+    return jax.vmap(lambda qi: jnp.diag(mass_matrix(model, params, qi)))(q)
+
+
+_STATISTICS = {"median": np.median, "min": np.min, "max": np.max}
+
+
+def channel_inertia(model, params, poses=None, statistic: str = "median") -> dict[str, np.ndarray]:
+    """Nominal effective inertia of every channel: the mass-matrix diagonal at the arm's poses.
 
     u channels (x, y) and z: the total mass; roll, pitch, yaw and the joints: their
-    diagonal entries of M(q = 0) (the arm at its zero pose).
+    diagonal entries of M(q), the base level, taken as ``statistic`` over ``poses``.
+
+    Args:
+        model, params: the arm and its nominal parameters.
+        poses: joint angles (P, n) or one pose (n,), rad; None: q = 0 (the arm at its
+            zero pose).
+        statistic: ``median``, ``min`` or ``max`` over the poses, per channel.
+    Returns:
+        ``{"u": (2,), "f": (4 + n,)}``.
     """
-    diag = np.asarray(zero_pose_mass_diagonal(model, params), np.float64)
+    if poses is None:
+        diag = np.asarray(zero_pose_mass_diagonal(model, params), np.float64)
+    else:
+        if statistic not in _STATISTICS:
+            raise ValueError(f"unknown inertia statistic {statistic!r}; choose one of {', '.join(INERTIA_STATISTICS)}")
+        poses = np.atleast_2d(np.asarray(poses, np.float64))
+        if poses.ndim != 2 or poses.shape[1] != model.n_joints or len(poses) == 0:
+            raise ValueError(f"poses must have {model.n_joints} joint angles each, got shape {poses.shape}")
+        diags = np.asarray(_pose_mass_diagonals(model, params, poses), np.float64)
+        diag = _STATISTICS[statistic](diags, axis=0)
     return {"u": diag[0:2], "f": np.concatenate([diag[2:6], diag[6:]])}
 
 
@@ -190,18 +323,29 @@ def _paper_inertia() -> dict[str, np.ndarray]:
     return channel_inertia(*paper_model())
 
 
-def gains_for_model(controller: str, model, params) -> dict:
+def _rule_inertias(model, params, rule: InertiaRule | None):
+    """(the model's channel inertias, the paper's) under ``rule`` (None: both at q = 0)."""
+    if rule is None:
+        return channel_inertia(model, params), _paper_inertia()
+    if rule.poses.ndim != 2 or rule.poses.shape[1] != model.n_joints:
+        raise ValueError(f"an inertia rule for {rule.poses.shape[-1]} joint(s), but the arm has {model.n_joints}")
+    mine = channel_inertia(model, params, rule.poses, rule.statistic)
+    return mine, channel_inertia(*paper_model(), poses=rule.paper_poses, statistic=rule.statistic)
+
+
+def gains_for_model(controller: str, model, params, rule: InertiaRule | None = None) -> dict:
     """Gains for any arm from the shipped ones, by one documented rule.
 
     Channel c of the model takes the shipped entry of the paper's channel c (joint j > 2
     takes the paper's last joint); bandwidth gains are copied, and the input-level gains
     (:data:`INPUT_LEVEL_GAINS`) are multiplied by the ratio of the channel's nominal
-    effective inertia (:func:`channel_inertia`) to the paper channel's. For the paper's
-    own model every ratio is 1, so the result is the shipped file.
+    effective inertia (:func:`channel_inertia`) to the paper channel's, both under
+    ``rule`` (:class:`InertiaRule`; None: both arms at q = 0). For the paper's own model
+    every ratio is 1 under the zero-pose rule and under every statistic over scenario 2's
+    joint range, so the result is the shipped file.
     """
     shipped = _shipped(controller)
-    paper = _paper_inertia()
-    mine = channel_inertia(model, params)
+    mine, paper = _rule_inertias(model, params, rule)
     n = model.n_joints
     source = np.array([0, 1, 2, 3] + [4 + min(j, PAPER_JOINTS - 1) for j in range(n)])
     out = {}
@@ -217,7 +361,9 @@ def gains_for_model(controller: str, model, params) -> dict:
     return {k: jnp.asarray(v) for k, v in gains.items()}
 
 
-def default_gains(controller: str, model=PAPER_JOINTS, params=None, warn: bool = False) -> dict:
+def default_gains(
+    controller: str, model=PAPER_JOINTS, params=None, warn: bool = False, rule: InertiaRule | None = None
+) -> dict:
     """The controller's default gains for a model.
 
     Args:
@@ -227,6 +373,8 @@ def default_gains(controller: str, model=PAPER_JOINTS, params=None, warn: bool =
             paper's 2 (the shipped files, RISE: Table I).
         params: the model's nominal parameters (needed with an ArmModel).
         warn: warn when Theorem 2's condition fails.
+        rule: with an ArmModel, where its effective inertias are taken
+            (:class:`InertiaRule`, e.g. :func:`joint_range_rule`); None: q = 0.
     Raises:
         GainsError: an unknown controller, or a joint count the shipped files do not fit.
     """
@@ -244,7 +392,7 @@ def default_gains(controller: str, model=PAPER_JOINTS, params=None, warn: bool =
     else:
         if params is None:
             raise GainsError("default_gains(controller, model, params): give the model's nominal parameters")
-        gains = gains_for_model(controller, model, params)
+        gains = gains_for_model(controller, model, params, rule)
         n_joints = model.n_joints
     if warn:
         warn_theorem2(controller, gains, n_joints)

@@ -12,6 +12,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from rise_jax.animation import animate
 from rise_jax.controllers import ControlSettings
 from rise_jax.loop.realism import Realism, load_realism
 from rise_jax.metrics import rollout_dict
@@ -31,6 +32,8 @@ class SimulationResult:
         trajectory: per-control-step signals (:class:`rise_jax.rollout.Trajectory`), numpy.
         controller: the controller's name.
         settings: the rollout settings used.
+        model, nominal: the :class:`rise_jax.model.ArmModel` and nominal
+            :class:`rise_jax.model.PhysicalParams` simulated (for :meth:`animate`).
     """
 
     metrics: dict
@@ -38,11 +41,23 @@ class SimulationResult:
     trajectory: Trajectory
     controller: str
     settings: SimSettings
+    model: object = None
+    nominal: object = None
 
     def plot(self, path="errors.png", title: str = "") -> Path:
         """Tracking errors (CoM, attitude, joints) against time, saved as a PNG; returns the path."""
         plot_tracking_errors({self.controller: self.trajectory}, path, title=title or self.controller)
         return Path(path)
+
+    def animate(self, path="flight.gif", fps: float = 20.0, speed: float = 1.0, **options) -> Path:
+        """A 3-D animation of the flight, a GIF or an MP4 by the suffix of ``path``; returns the path.
+
+        :func:`rise_jax.animation.animate` with this result's model; ``options`` are its
+        keywords (start, end, rotors, metrics, title, figsize, dpi).
+        """
+        if self.model is None:
+            raise ValueError("this result has no model; use rise_jax.animation.animate(result, model, params, path)")
+        return animate(self, self.model, self.nominal, path, fps=fps, speed=speed, **options)
 
 
 def simulate(
@@ -93,4 +108,5 @@ def simulate(
     key = jax.random.PRNGKey(seed)
     result = jax.block_until_ready(run(true_params, problem.nominal, resolved, problem.scenario, key))
     trajectory = jax.tree.map(np.asarray, result.trajectory)
-    return SimulationResult(rollout_dict(result.metrics, run_settings), result.metrics, trajectory, controller, run_settings)
+    return SimulationResult(rollout_dict(result.metrics, run_settings), result.metrics, trajectory, controller,
+                            run_settings, problem.model, problem.nominal)  # fmt: skip

@@ -1,5 +1,6 @@
 """``rise-jax simulate``: one closed-loop rollout -> metrics.json, trajectory.npz, errors.png, tool.png
-(and rotors.png when the realism profile has rotors).
+(and rotors.png when the realism profile has rotors; with --animate FILE a 3-D animation
+of the flight, FILE.gif or FILE.mp4, or with --frame T its still at T s, FILE.png).
 
 The true plant is the nominal one with masses and inertias scaled by (1 + --scale);
 the controller always uses the nominal parameters.
@@ -8,11 +9,12 @@ the controller always uses the nominal parameters.
 from __future__ import annotations
 
 import time
-from pathlib import Path
+from pathlib import Path, PurePath
 
 import jax
 import numpy as np
 
+from rise_jax.animation import animate, check_video_path, save_frame
 from rise_jax.cli import common
 from rise_jax.loop.realism import profile_summary
 from rise_jax.metrics import format_mm, rollout_dict
@@ -34,7 +36,53 @@ def add_arguments(p) -> None:
         help="true masses and inertias = (1 + x) x nominal (0.3: the paper's x1.3 plant)",
     )  # fmt: skip
     p.add_argument("--seed", type=common.nonnegative_int, default=0, help="seeds the sensor noise of a realism profile")
+    p.add_argument(
+        "--animate", default=None, metavar="FILE",
+        help="also write a 3-D animation of the flight, FILE.gif or FILE.mp4 (a file name in the --out folder)",
+    )  # fmt: skip
+    p.add_argument("--animate-fps", type=common.positive_float, default=20.0, help="frames per second of --animate")
+    p.add_argument("--animate-speed", type=common.positive_float, default=1.0,
+                   help="simulated seconds per second of --animate")  # fmt: skip
+    p.add_argument(
+        "--frame", type=common.nonnegative_float, default=None, metavar="T",
+        help="with --animate FILE.png: write the animation's still at T s instead",
+    )  # fmt: skip
     common.add_output_flags(p)
+
+
+def _animation_target(args, duration: float) -> str | None:
+    """The checked --animate file name (None: no animation); UsageError on a bad one."""
+    if args.animate is None:
+        if args.frame is not None:
+            raise common.UsageError("--frame T needs --animate FILE.png")
+        return None
+    name = PurePath(args.animate)
+    if len(name.parts) != 1 or name.name in (".", ".."):
+        raise common.UsageError(f"--animate {args.animate}: give a file name, written in the --out folder")
+    if args.frame is not None:
+        if name.suffix.lower() != ".png":
+            raise common.UsageError(f"--animate {args.animate}: with --frame the still is a .png file")
+        if args.frame > duration:
+            raise common.UsageError(f"--frame {args.frame:g} is after the end of the {duration:g} s flight")
+        return args.animate
+
+    common.usage(check_video_path, args.animate)
+    return args.animate
+
+
+def _write_animation(args, target: str, out: Path, result, model, nominal, rotors, metrics) -> None:
+    common.say("drawing the animation…" if args.frame is None else "drawing the frame…")
+    start = time.perf_counter()
+    title = f"{args.controller}, scenario {args.scenario}"
+    if args.frame is None:
+        path = common.usage(animate, result.trajectory, model, nominal, out / target, fps=args.animate_fps,
+                            speed=args.animate_speed, rotors=rotors, metrics=metrics, title=title)  # fmt: skip
+        what = f"animation at {args.animate_fps:g} fps"
+    else:
+        path = common.usage(save_frame, result.trajectory, model, nominal, args.frame, out / target,
+                            rotors=rotors, metrics=metrics, title=title)  # fmt: skip
+        what = f"frame at t = {args.frame:g} s"
+    print(f"{what}: {time.perf_counter() - start:.1f} s -> {path}")
 
 
 def prepare(args):
@@ -43,6 +91,7 @@ def prepare(args):
     model, nominal, scenario, duration = common.load_problem(args)
     gains = common.load_gains(args, args.controller, model, nominal)
     settings = common.rollout_settings(args, duration)
+    target = _animation_target(args, settings.duration)
     common.warn_theorem2(args.controller, gains, model.n_joints)
     true_params = scale_params(nominal, 1.0 + args.scale)
     if not all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(true_params)):
@@ -90,6 +139,8 @@ def prepare(args):
                   f"{metrics['peak_rotor_command_N']:.2f} N of {float(max(rotors.thrust_max)):.2f} N, largest "
                   f"undelivered thrust {metrics['max_undelivered_thrust_N']:.3g} N, torque "
                   f"{metrics['max_undelivered_torque_Nm']:.3g} N m")  # fmt: skip
+        if target is not None:
+            _write_animation(args, target, out, result, model, nominal, rotors, metrics)
         return 0
 
     return work

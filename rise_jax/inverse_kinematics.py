@@ -88,7 +88,9 @@ __all__ = [
     "end_effector_scenario",
     "hover_tool_position",
     "ik_grid",
+    "joint_reference",
     "solve_ik",
+    "solve_ik_batch",
 ]
 
 
@@ -235,10 +237,7 @@ def solve_ik(
     if theta0.shape != (n,):
         raise ValueError(f"theta0 must have {n} entries (one per joint), got shape {theta0.shape}")
     nominal = nominal.astype(jnp.float64)
-    # Padded to a power of two (at least 32) by repeating the last time, so that grids of
-    # similar length share one compiled program.
-    size = max(32, 1 << (times.size - 1).bit_length())
-    padded = np.concatenate([times, np.full(size - times.size, times[-1])])
+    padded = _padded_times(times)
     derivs, residual = jax.device_get(
         _solve(
             model,
@@ -272,10 +271,75 @@ def solve_ik(
     return IKSolution(t=times, derivatives=derivs, residual=residual)
 
 
+def _padded_times(times: np.ndarray) -> np.ndarray:
+    """times padded to a power of two (at least 32) by repeating the last time, so that
+    grids of similar length share one compiled program."""
+    size = max(32, 1 << (times.size - 1).bit_length())
+    return np.concatenate([times, np.full(size - times.size, times[-1])])
+
+
+def solve_ik_batch(
+    model,
+    nominal,
+    tool_references,
+    references,
+    times,
+    theta0=None,
+    *,
+    damping: float = DEFAULT_DAMPING,
+    iterations: int = DEFAULT_ITERATIONS,
+    first_iterations: int = DEFAULT_FIRST_ITERATIONS,
+    max_step: float = DEFAULT_MAX_STEP,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`solve_ik` for a batch of D problems on one grid, in one ``vmap``.
+
+    ``tool_references`` and ``references`` are pytrees whose leaves have a leading axis D
+    (e.g. stacked Splines or Sinusoids). Returns (derivatives (D, r + 1, N, n), residual
+    (D, N)) as numpy, WITHOUT raising: the caller decides what to do with a draw whose
+    residual exceeds its tolerance or whose derivatives are not finite.
+    """
+    n = model.n_joints
+    if n == 0:
+        raise ValueError("inverse kinematics needs an arm with at least one joint")
+    times = np.asarray(times, np.float64)
+    theta0 = np.zeros(n) if theta0 is None else np.asarray(theta0, np.float64)
+    if theta0.shape != (n,):
+        raise ValueError(f"theta0 must have {n} entries (one per joint), got shape {theta0.shape}")
+    derivs, residual = jax.device_get(
+        _solve_batch(
+            model,
+            iterations,
+            first_iterations,
+            nominal.astype(jnp.float64),
+            tool_references,
+            references,
+            jnp.asarray(_padded_times(times)),
+            jnp.asarray(theta0),
+            jnp.asarray(damping, jnp.float64),
+            jnp.asarray(max_step, jnp.float64),
+        )
+    )
+    return np.asarray(derivs)[:, :, : times.size], np.asarray(residual)[:, : times.size]
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2))
+def _solve_batch(model, iterations, first_iterations, nominal, tool_references, references, times, theta0, damping, max_step):
+    def one(tool_reference, reference):
+        return _solve_one(model, iterations, first_iterations, nominal, tool_reference, reference, times, theta0,
+                          damping, max_step)  # fmt: skip
+
+    return jax.vmap(one)(tool_references, references)
+
+
 @partial(jax.jit, static_argnums=(0, 1, 2))
 def _solve(model, iterations, first_iterations, nominal, tool_reference, reference, times, theta0, damping, max_step):
     """(derivatives (r + 1, N, n), residual (N,)): one jitted program per model, iteration
     counts and input structure; the references are arguments, so new data reuses it."""
+    return _solve_one(model, iterations, first_iterations, nominal, tool_reference, reference, times, theta0,
+                      damping, max_step)  # fmt: skip
+
+
+def _solve_one(model, iterations, first_iterations, nominal, tool_reference, reference, times, theta0, damping, max_step):
     residual_, jacobian_, derivatives_ = _make_problem(model, nominal, tool_reference, reference)
 
     def step(_, theta_t):
@@ -366,16 +430,23 @@ def end_effector_reference(
     step, plus the inputs' spline breakpoints); ``solver_options`` go to :func:`solve_ik`.
     Returns the reference and the grid solution.
     """
-    n = model.n_joints
     times = ik_grid(t_start, t_end, step, tool_reference, reference)
     solution = solve_ik(model, nominal, tool_reference, reference, times, theta0, **solver_options)
+    return joint_reference(reference, times, solution.derivatives), solution
+
+
+def joint_reference(reference, times, derivatives) -> Reference:
+    """The 4 + n channel Reference of :func:`end_effector_reference` from a grid solution:
+    ``reference``'s CoM and yaw channels, joints the Hermite polynomials through
+    ``derivatives`` (r + 1, N, n) at ``times`` (N,)."""
+    n = derivatives.shape[-1]
     waves = reference.sinusoids if isinstance(reference, Reference) else reference
     channels = np.zeros((HERMITE_ORDER + 1, times.size, 4 + n))
-    channels[:, :, 4:] = solution.derivatives
+    channels[:, :, 4:] = derivatives
     if isinstance(reference, Reference):
         channels[:, :, :4] = _reference_derivatives(reference.spline, times, HERMITE_ORDER)[:, :, :4]
     spline = Spline(breaks=jnp.asarray(times), coeffs=jnp.asarray(_hermite_coefficients(times, channels)))
-    return Reference(sinusoids=_first_channels(waves, n), spline=spline), solution
+    return Reference(sinusoids=_first_channels(waves, n), spline=spline)
 
 
 def end_effector_scenario(

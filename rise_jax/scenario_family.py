@@ -24,6 +24,7 @@ only on ``(key, i)``, like the plant draws of :mod:`rise_jax.uncertainty`.
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -31,10 +32,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from rise_jax.references import PAPER_OMEGA, Scenario, Sinusoids, disturbance_channel_names, reference_channel_names
+from rise_jax.inverse_kinematics import DEFAULT_STEP, DEFAULT_TOLERANCE, ik_grid, joint_reference, solve_ik_batch
+from rise_jax.splines import Spline
 from rise_jax.textfiles import finite_number as _number
 from rise_jax.textfiles import read_toml
+from rise_jax.tool_family import Rejections, ToolFamily, parse_tool_family, path_breaks, path_end, sample_tool_paths
 
-_TOP_KEYS = ("duration", "reference", "disturbance")
+_TOP_KEYS = ("duration", "reference", "disturbance", "end_effector")
 _CHANNEL_KEYS = ("offset", "terms", "max_speed", "max_acceleration")
 _TERM_KEYS = ("amplitude", "omega", "frequency_hz", "phase")
 TWO_PI = 2.0 * math.pi
@@ -54,6 +58,9 @@ class ScenarioFamily(NamedTuple):
     disturbance: SinusoidRanges
     duration: float | None  # s, None when the file gives none
     source: str
+    # The tool's path with ranges (rise_jax.tool_family): the joints of every draw come
+    # from inverse kinematics, and sampling needs the arm (:func:`sample_family`).
+    end_effector: ToolFamily | None = None
 
 
 def load_family(path, n_joints: int) -> ScenarioFamily:
@@ -69,7 +76,8 @@ def parse_family(doc: dict, n_joints: int, source: str = "<family>") -> Scenario
         raise ValueError(f"{source}: a family is a table of 'duration', [reference], [disturbance]")
     for key in doc:
         if key not in _TOP_KEYS:
-            fail("top level", key, "unknown key; the top level has only 'duration', [reference], [disturbance]")
+            fail("top level", key, "unknown key; the top level has only 'duration', [reference], [disturbance], "
+                 "[end_effector]")  # fmt: skip
     duration = None
     if "duration" in doc:
         duration = _number(doc["duration"], lambda m: fail("top level", "duration", m))
@@ -77,7 +85,19 @@ def parse_family(doc: dict, n_joints: int, source: str = "<family>") -> Scenario
             fail("top level", "duration", f"must be > 0 (seconds), got {duration:g}")
     names = {"reference": reference_channel_names(n_joints), "disturbance": disturbance_channel_names(n_joints)}
     groups = {g: _parse_group(doc.get(g, {}), g, channels, fail) for g, channels in names.items()}
-    return ScenarioFamily(groups["reference"], groups["disturbance"], duration, source)
+    tool = None
+    if "end_effector" in doc:
+        tool = parse_tool_family(doc["end_effector"], n_joints, fail)
+        joints = [c for c in doc.get("reference", {}) if c.startswith("joint")]
+        if joints:
+            fail(f"reference.{joints[0]}", joints[0], "the joints come from [end_effector] (inverse kinematics); remove it")
+        if n_joints == 0:
+            fail("top level", "end_effector", "the model has no joints to place the tool with")
+        if duration is None:
+            duration = path_end(tool)
+        if duration is None:
+            fail("top level", "duration", "a family with [end_effector.circle] needs a duration (s)")
+    return ScenarioFamily(groups["reference"], groups["disturbance"], duration, source, tool)
 
 
 def _range(value, where, field, fail) -> tuple[float, float]:
@@ -179,14 +199,111 @@ def _sample(ranges: SinusoidRanges, key, dtype) -> Sinusoids:
 
 def sample_scenario(family: ScenarioFamily, key, index, dtype=jnp.float64) -> Scenario:
     """Draw ``index`` of the family (depends only on ``key`` and ``index``)."""
-    k = jax.random.fold_in(key, index)
+    return _sample_at(family, jax.random.fold_in(key, index), dtype)
+
+
+def sample_scenarios(family: ScenarioFamily, key, indices, dtype=jnp.float64) -> Scenario:
+    """A batch of scenarios (leading axis = ``indices``), e.g. to vmap a rollout over.
+
+    A family with ``[end_effector]`` needs the arm: use :func:`sample_family`."""
+    if family.end_effector is not None:
+        raise ValueError(f"{family.source}: a family with [end_effector] is sampled with the arm (sample_family)")
+    return jax.vmap(lambda i: sample_scenario(family, key, i, dtype))(jnp.asarray(indices))
+
+
+MAX_CANDIDATES = 32  # candidate keys tried per draw of an [end_effector] family before giving up
+
+
+def sample_family(family: ScenarioFamily, key, indices, model, nominal, dtype=jnp.float64) -> tuple[Scenario, Rejections]:
+    """A batch of scenarios of any family, and the tool paths rejected on the way.
+
+    Without ``[end_effector]`` this is :func:`sample_scenarios` (nothing is rejected).
+    With it, draw i tries candidates c = 0, 1, ... (candidate 0 is :func:`sample_scenario`'s
+    key; later ones fold c in): each candidate's CoM reference, disturbance and tool path are
+    sampled, the joints solved by inverse kinematics (one ``vmap`` over the pending draws on
+    one grid over [0, duration]), and the first candidate whose tool stays within the IK
+    tolerance with finite joint velocities is draw i. Depends only on (key, i).
+
+    Raises:
+        ValueError: some draw found no followable tool path in :data:`MAX_CANDIDATES` candidates.
+    """
+    indices = np.asarray(indices)
+    if family.end_effector is None:
+        return sample_scenarios(family, key, indices, dtype), Rejections(candidates=int(indices.size))
+    tool = family.end_effector
+    breaks = path_breaks(tool)
+    marker = None if breaks is None else Spline(jnp.asarray(breaks), jnp.zeros((3, breaks.size - 1, 1)))
+    times = ik_grid(0.0, family.duration, DEFAULT_STEP, *([] if marker is None else [marker]))
+    chosen: list = [None] * indices.size
+    pending = np.arange(indices.size)
+    reach = singular = tried = 0
+    for candidate in range(MAX_CANDIDATES):
+        scenarios, derivs, residual = _candidates(family, model, nominal, key, indices[pending], candidate, times, dtype)
+        far = ~np.all(residual <= DEFAULT_TOLERANCE, axis=1)
+        broken = ~far & ~np.all(np.isfinite(derivs), axis=(1, 2, 3))
+        reach, singular, tried = reach + int(far.sum()), singular + int(broken.sum()), tried + pending.size
+        for j in np.flatnonzero(~(far | broken)):
+            one = jax.tree.map(lambda x, j=j: x[j], scenarios)
+            reference = joint_reference(one.reference, times, derivs[j])
+            chosen[pending[j]] = Scenario(reference, one.disturbance)
+        pending = pending[far | broken]
+        if pending.size == 0:
+            batch = jax.tree.map(lambda *leaves: jnp.asarray(np.stack(leaves), dtype), *chosen)
+            return batch, Rejections(reach, singular, tried)
+    rejected = Rejections(reach, singular, tried)
+    raise ValueError(
+        f"{family.source}: [end_effector]: {pending.size} draw(s) found no tool path the arm can follow in "
+        f"{MAX_CANDIDATES} candidates ({rejected.describe()}); bring the points or the circle within the arm's "
+        "reach of the CoM reference, or narrow their ranges"
+    )
+
+
+@partial(jax.jit, static_argnums=2)
+def _candidate_keys(key, indices, candidate: int):
+    """Candidate ``candidate`` of every draw in ``indices``; candidate 0 is :func:`sample_scenario`'s key."""
+
+    def one(index):
+        k = jax.random.fold_in(key, index)
+        return k if candidate == 0 else jax.random.fold_in(jax.random.fold_in(k, 0x7EE), candidate)
+
+    return jax.vmap(one)(indices)
+
+
+@jax.jit
+def _tool_keys(keys):
+    return jax.vmap(lambda k: jax.random.fold_in(k, 3))(keys)
+
+
+@partial(jax.jit, static_argnums=3)
+def _sample_batch(reference: SinusoidRanges, disturbance: SinusoidRanges, keys, dtype) -> Scenario:
+    family = ScenarioFamily(reference, disturbance, None, "")
+    return jax.vmap(lambda k: _sample_at(family, k, dtype))(keys)
+
+
+def _sample_at(family: ScenarioFamily, k, dtype) -> Scenario:
     k_ref, k_dist = jax.random.split(k)
     return Scenario(_sample(family.reference, k_ref, dtype), _sample(family.disturbance, k_dist, dtype))
 
 
-def sample_scenarios(family: ScenarioFamily, key, indices, dtype=jnp.float64) -> Scenario:
-    """A batch of scenarios (leading axis = ``indices``), e.g. to vmap a rollout over."""
-    return jax.vmap(lambda i: sample_scenario(family, key, i, dtype))(jnp.asarray(indices))
+IK_CHUNK = 32  # draws per inverse-kinematics program: one compiled size for every batch and round
+
+
+def _candidates(family, model, nominal, key, indices, candidate, times, dtype):
+    """(scenarios, IK derivatives (D, r + 1, N, n), residual (D, N)) of one candidate of
+    every draw in ``indices``, as numpy; in chunks of :data:`IK_CHUNK` draws (the last
+    one padded), so every batch size and every round runs the same compiled programs."""
+    tool = family.end_effector
+    parts = []
+    for start in range(0, indices.size, IK_CHUNK):
+        chunk = np.resize(indices[start : start + IK_CHUNK], IK_CHUNK)
+        keys = _candidate_keys(key, jnp.asarray(chunk), candidate)
+        scenarios = _sample_batch(family.reference, family.disturbance, keys, dtype)
+        paths = sample_tool_paths(tool, _tool_keys(keys), jnp.float64)
+        references = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), scenarios.reference)
+        derivs, residual = solve_ik_batch(model, nominal, paths, references, times, tool.theta0)
+        size = min(IK_CHUNK, indices.size - start)
+        parts.append(jax.tree.map(lambda x, size=size: np.asarray(x)[:size], (scenarios, derivs, residual)))
+    return jax.tree.map(lambda *leaves: np.concatenate(leaves), *parts)
 
 
 def default_family(n_joints: int = 2) -> ScenarioFamily:

@@ -82,7 +82,7 @@ def run_fingerprint(problem, config, param) -> dict:
         "model": _hash_leaves(_model_leaves(problem.model), problem.nominal),
         "scenario": getattr(problem, "scenario_name", ""),
         "scenario_data": _hash_leaves(problem.scenario),
-        "family": "" if getattr(problem, "family", None) is None else _hash_leaves(problem.family[:2]),
+        "family": "" if getattr(problem, "family", None) is None else _hash_leaves(problem.family[:2], _tool(problem.family)),
         **config_fields,
         **_flatten("uncertainty", dataclasses.asdict(problem.uncertainty)),
         **_flatten("loss", dataclasses.asdict(problem.loss)),
@@ -239,6 +239,18 @@ def _flatten(prefix: str, doc: dict) -> dict:
         else:
             out[f"{prefix}.{key}"] = value
     return out
+
+
+def _tool(family):
+    """The numeric leaves of a family's [end_effector]: its arrays, plane, start angles and
+    interpolation (as character codes)."""
+    tool = getattr(family, "end_effector", None)
+    if tool is None:
+        return []
+    path = tool.path
+    arrays = [a for a in path if isinstance(a, np.ndarray)]
+    words = [float(getattr(path, "normal", -1))] + [float(ord(c)) for c in getattr(path, "interpolation", "")]
+    return [arrays, words, list(tool.theta0 or [])]
 
 
 def _hash_leaves(*trees) -> str:

@@ -23,11 +23,13 @@ from rise_jax.control_rate import CONTROL_RATE_LIMIT
 from rise_jax.gains import save_gains, theorem2_violations
 from rise_jax.output_files import write_figure, write_json
 from rise_jax.scenario_family import default_family, load_family
+from rise_jax.tool_family import Rejections
 from rise_jax.statistics import failures_allowed, success_lower_bound
 from tuning.lemma2 import lemma2_floors
 from tuning.loss import LossConfig
 from tuning.optimize import Problem, RunFiles, TuneConfig, Tuner, run_tuning, training_draw_set
 from tuning.parametrize import GainParametrization, parse_bounds
+from tuning.tuner import HELD_OUT_STREAM
 from tuning.validate import validate_and_back_off
 
 
@@ -74,6 +76,8 @@ def add_arguments(p) -> None:
     p.add_argument("--effort-weight", type=common.nonnegative_float, default=1e-6, help="weight of the input effort")
     p.add_argument("--attitude-weight", type=common.nonnegative_float, default=0.1, help="weight of the attitude error")
     p.add_argument("--joint-weight", type=common.nonnegative_float, default=0.1, help="weight of the joint error")
+    p.add_argument("--tool-weight", type=common.nonnegative_float, default=0.0,
+                   help="weight of the tool point's error, per axis, 1/(m^2 s) (0: off); for end-effector tasks")  # fmt: skip
     p.add_argument("--margin-weight", type=common.nonnegative_float, default=1.0,
                    help="weight of the safety-margin term (0: off); see --thrust-margin, --tilt-margin")  # fmt: skip
     p.add_argument("--thrust-margin", type=common.positive_float, default=0.25,
@@ -147,7 +151,7 @@ def prepare(args):
     spec = common.uncertainty_spec(args)
     loss = common.usage(
         LossConfig, attitude_weight=args.attitude_weight, joint_weight=args.joint_weight,
-        effort_weight=args.effort_weight, cvar_alpha=args.cvar,
+        tool_weight=args.tool_weight, effort_weight=args.effort_weight, cvar_alpha=args.cvar,
         margin_weight=args.margin_weight, failure_cost=args.failure_cost, position_error=args.position_error,
         rate_weight=args.rate_weight, rate_limit=args.rate_limit,
         stability_weight=_stability_weight(args.stability_weight, settings), stability_limit=args.stability_limit,
@@ -223,6 +227,14 @@ def prepare(args):
         }
         if family is not None:
             report["family"] = args.family
+            rejections = getattr(tuner, "rejections", {})
+            if rejections:
+                heldout = rejections.get(HELD_OUT_STREAM)
+                training = [r for stream, r in rejections.items() if stream != HELD_OUT_STREAM]
+                report["family_rejections"] = {
+                    "heldout": heldout._asdict() if heldout else None,
+                    "other_draw_sets": {k: sum(getattr(r, k) for r in training) for k in Rejections._fields},
+                }
             report["initial_on_scenario"] = tuner.evaluate_scenario(gains)
             report["tuned_on_scenario"] = tuner.evaluate_scenario(final)
         if validation is not None:

@@ -5,7 +5,8 @@ Per draw, with the rollout's integrated squared errors and efforts,
     cost = sum_c w_c int e_c^2 dt  +  w_u sum_j int (u_j - u_hover,j)^2 dt
 
 over the CoM (x, y, z; by default the controller's estimated CoM against p_d, the error
-gains can reduce -- ``LossConfig.position_error``), the attitude and the joints, plus the
+gains can reduce -- ``LossConfig.position_error``), the attitude, the joints and (off by
+default, ``tool_weight``) the tool point against where it is on the reference, plus the
 failure-aware terms
 
     + w_s sum_i int v_i^2 dt        (safety margins, every draw)
@@ -80,6 +81,9 @@ class LossConfig:
     # "true" -- the true CoM, which adds an offset p_c - p_hat_c set by the draw that no
     # gain removes (rise_jax.metrics).
     position_error: str = "estimate"
+    # per tool-point axis, 1/(m^2 s): the tool (the model's [tool]) against where it is on
+    # the reference, the error a user of an end-effector task sees (0: off).
+    tool_weight: float = 0.0
     rate_weight: float = 1.0  # w_r per unit squared excess of the control-rate factor (0: off)
     rate_limit: float = CONTROL_RATE_LIMIT  # c_max: largest h x velocity gain / inertia allowed
     stability_weight: float = 0.0  # w_g per (1/s)^2 of the sampled loop's growth rate above the limit (0: off)
@@ -99,8 +103,8 @@ class LossConfig:
         object.__setattr__(self, "position_weight", position)
         named = [(f"position_weight[{i}]", w) for i, w in enumerate(position)] + [
             (name, getattr(self, name))
-            for name in ("attitude_weight", "joint_weight", "effort_weight", "margin_weight", "failure_cost",
-                         "rate_weight", "stability_weight")
+            for name in ("attitude_weight", "joint_weight", "tool_weight", "effort_weight", "margin_weight",
+                         "failure_cost", "rate_weight", "stability_weight")
         ]
         for name, value in named:
             if not _is_number(value) or not 0.0 <= value < math.inf:
@@ -132,6 +136,7 @@ def draw_cost(metrics, config: LossConfig, n_joints: int, rate_factors=None):
         jnp.sum(jnp.asarray(config.position_weight, sq.dtype) * position)
         + jnp.sum(weights * sq[6:])
         + config.effort_weight * jnp.sum(metrics.integrated_squared_effort)
+        + config.tool_weight * jnp.sum(metrics.integrated_squared_ee_error)
     )
     margin = config.margin_weight * jnp.sum(metrics.safety_violation)
     rate = 0.0 if rate_factors is None else config.rate_weight * rate_excess(rate_factors, config.rate_limit)

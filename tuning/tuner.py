@@ -22,7 +22,7 @@ from rise_jax.control_rate import coordinate_names, make_rate_factors
 from rise_jax.devices import draw_mesh, shard_draws
 from rise_jax.references import Scenario
 from rise_jax.rollout import OK, STATUS_NAMES, SimSettings
-from rise_jax.scenario_family import ScenarioFamily, sample_scenarios
+from rise_jax.scenario_family import ScenarioFamily, sample_family
 from rise_jax.statistics import clopper_pearson
 from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
 from tuning.loss import (
@@ -214,7 +214,11 @@ class Tuner:
         """(Draws, keys, scenario): the scenario is the problem's, or the family's draws."""
         p = self.problem
         dtype = np.asarray(p.nominal.base_mass).dtype
-        return _draw_set(self.sampler, self.config.seed, stream, count, p.scenario, p.family, dtype)
+        *drawn, rejected = _draw_set(self.sampler, self.config.seed, stream, count, p.scenario, p.family, dtype,
+                                     p.model, p.nominal)  # fmt: skip
+        if p.family is not None and p.family.end_effector is not None:
+            self.__dict__.setdefault("rejections", {})[stream] = rejected
+        return tuple(drawn)
 
     def training_draws(self, iteration: int):
         """iteration's training (Draws, keys, scenario), drawn once: the control-rate
@@ -315,22 +319,26 @@ class Tuner:
         return heldout_report(np.asarray(costs), m, p.settings)
 
 
-def _draw_set(sampler, seed: int, stream: int, count: int, scenario=None, family=None, dtype=np.float64):
-    """(Draws, noise keys, scenario) of one stream: draw i depends only on (seed, stream, i).
+def _draw_set(sampler, seed: int, stream: int, count: int, scenario=None, family=None, dtype=np.float64,
+              model=None, nominal=None):  # fmt: skip
+    """(Draws, noise keys, scenario, rejections) of one stream: draw i depends only on (seed, stream, i).
 
     With a family, draw i's reference and disturbance are the family's draw i of the
     stream (the plant's disturbance draw is replaced by it); else the scenario is shared.
+    A family with ``[end_effector]`` solves every draw's joints on ``model`` / ``nominal``
+    and counts the tool paths it rejected (:class:`~rise_jax.tool_family.Rejections`).
     """
     key = jax.random.fold_in(jax.random.key(seed), stream)
     draws = sampler(key, np.arange(count))
     keys = jax.random.split(jax.random.fold_in(key, 7), count)
+    rejected = None
     if family is not None:
-        scenario = sample_scenarios(family, jax.random.fold_in(key, 11), np.arange(count), dtype)
+        scenario, rejected = sample_family(family, jax.random.fold_in(key, 11), np.arange(count), model, nominal, dtype)
         draws = draws._replace(disturbance=scenario.disturbance)
         # Split over the devices (one per CPU core, rise_jax.devices): the jitted batch loss
         # then runs its shards side by side; the mean over draws is the same either way.
-        return shard_draws((draws, keys, scenario))
-    return shard_draws((draws, keys)) + (scenario,)
+        return shard_draws((draws, keys, scenario)) + (rejected,)
+    return shard_draws((draws, keys)) + (scenario, rejected)
 
 
 def _training_stream(config: TuneConfig, iteration: int) -> int:
@@ -373,7 +381,7 @@ def heldout_report(costs: np.ndarray, metrics, settings: SimSettings, confidence
         "mean_completed_fraction": float(np.mean(np.asarray(metrics.completed_fraction))),
     }
     for name in (schema.HEADLINE, schema.TRUE_ERROR, schema.FLOOR, "final_rms_attitude_error_norm_rad",
-                 "final_rms_joint_error_norm_rad"):  # fmt: skip
+                 "final_rms_joint_error_norm_rad", "final_rms_ee_error_norm_m", "rms_ee_error_norm_m"):  # fmt: skip
         report[f"median_{name}"] = stat(np.median, values[name])
         report[f"p95_{name}"] = stat(lambda x: np.percentile(x, 95), values[name])
     report["median_final_rms_com_estimate_error_m"] = stat(lambda x: np.median(x, axis=0), metrics.final_rms_com_estimate_error)

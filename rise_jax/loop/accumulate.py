@@ -51,6 +51,7 @@ class Metrics(NamedTuple):
     # with the arm, attitude and CoM on their references (the nominal model's kinematics).
     rms_ee_error: jnp.ndarray  # (3,) m
     final_rms_ee_error: jnp.ndarray  # (3,) m over the final window
+    integrated_squared_ee_error: jnp.ndarray  # (3,) m^2 s, int (tool - tool on the reference)^2 dt
     # Rotors (zero when the loop has the ideal [T; tau] actuator):
     rotor_limit_time: jnp.ndarray  # () s with any rotor's thrust setpoint at its minimum or maximum
     peak_rotor_command: jnp.ndarray  # () N, the largest thrust setpoint of any rotor
@@ -189,6 +190,7 @@ def finish(sums: Sums, status, fail_step, n, period, n_steps) -> Metrics:
         period * sums.estimate_squares[:3],
         estimate[6:9],
         final_estimate[6:9],
+        period * sums.estimate_squares[6:9],
         period * sums.rotor_limited,
         sums.peak_rotor,
         jnp.sqrt(sums.undelivered_squares / jnp.maximum(sums.count, 1.0)),

@@ -60,6 +60,18 @@ def use_cpu_cores(count: int | None = None) -> int:
     return int(count)
 
 
+def device_count_warning(requested: int) -> str | None:
+    """A line for a CPU device count above the core count (each batch is padded to the device
+    count, and the extra devices share the cores: more work, no more speed), or None."""
+    cores = host_core_count()
+    if requested > cores:
+        return (
+            f"${ENV_OVERRIDE}={requested} asks for more CPU devices than the {cores} core(s) this process may use: "
+            f"every batch is padded to a multiple of {requested} draws and runs slower; use at most {cores}"
+        )
+    return None
+
+
 def draw_mesh(devices=None) -> Mesh:
     """A 1-D mesh with axis ``"draws"`` over ``devices`` (default: every global device)."""
     devices = jax.devices() if devices is None else list(devices)

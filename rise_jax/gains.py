@@ -55,6 +55,8 @@ def validate_gains(controller: str, raw: dict, n_joints: int, source: str = "<ga
             raise GainsError(f"{source}: entry {name} must be numbers, got {raw[name]!r}")
         try:
             value = np.asarray(raw[name], dtype=np.float64)
+        except OverflowError:  # a JSON integer beyond a float's range
+            raise GainsError(f"{source}: entry {name} must be finite, got an integer beyond a float's range") from None
         except (TypeError, ValueError):
             raise GainsError(f"{source}: entry {name} must be numbers, got {raw[name]!r}") from None
         shape = spec.shape(name, n_joints)
@@ -137,6 +139,8 @@ def load_gains(path, n_joints: int, controller: str | None = None, warn: bool = 
         raise GainsError(f"{path}: not a UTF-8 text file") from None
     except json.JSONDecodeError as exc:
         raise GainsError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    except ValueError as exc:  # an integer beyond Python's 4300-digit conversion limit
+        raise GainsError(f"{path}: a number in this gains file is out of range ({exc})") from None
     if not isinstance(raw, dict):
         raise GainsError(f"{path}: a gains file is a JSON object of named entries")
     file_controller = raw.get("controller", controller)

@@ -117,6 +117,15 @@ _BASE_KEYS = {"mass", "inertia"}
 # turn a typo (1e300) into a message about the value rather than a singular matrix.
 MAX_MASS = 1e6  # kg
 MAX_INERTIA = 1e6  # kg m^2
+# Bounds on the raw geometry, checked field by field before anything is derived from it, so
+# a typo is reported on the field that holds it (not on a mass matrix built from it).
+MAX_LENGTH = 1e3  # m: |origin_xyz|, |com|, |tool offset| per component
+MAX_AXIS = 1e6  # |axis| per component (an axis is a direction; it is normalised)
+MAX_ANGLE = 4 * np.pi  # rad: |origin_rpy| per component, two turns either way
+MAX_GRAVITY = 1e3  # m/s^2, about 100 g
+_LENGTH = {"bound": MAX_LENGTH, "what": f"entries must be at most {MAX_LENGTH:g} m in size"}
+_ANGLE = {"bound": MAX_ANGLE, "what": "angles must be within +-4 pi rad (two turns either way)"}
+_AXIS = {"bound": MAX_AXIS, "what": f"entries must be at most {MAX_AXIS:g} in size (a direction, e.g. [0, 0, 1])"}
 _JOINT_KEYS = {"origin_xyz", "origin_rpy", "axis", "mass", "com", "inertia"}
 
 
@@ -128,8 +137,9 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
 
     _reject_unknown(doc, _TOP_KEYS, lambda k: fail("top level", k, "unknown key"))
     gravity = _number(doc.get("gravity", 9.81), lambda m: fail("top level", "gravity", m))
-    if not gravity > 0:
-        fail("top level", "gravity", f"must be > 0 (m/s^2, magnitude along -z; hover needs it), got {gravity}")
+    if not 0 < gravity <= MAX_GRAVITY:
+        fail("top level", "gravity", f"must be > 0 and at most {MAX_GRAVITY:g} m/s^2 (magnitude along -z; hover "
+             f"needs it), got {gravity:g}")
 
     base = doc.get("base")
     if not isinstance(base, dict):
@@ -151,15 +161,15 @@ def parse_model(doc: dict, source: str = "<model>") -> tuple[ArmModel, PhysicalP
         if not isinstance(joint, dict):
             jfail("joints", "must be a table")
         _reject_unknown(joint, _JOINT_KEYS, lambda k: jfail(k, "unknown key"))
-        xyz.append(_vector(joint, "origin_xyz", jfail, default=(0.0, 0.0, 0.0)))
-        rpy.append(_vector(joint, "origin_rpy", jfail, default=(0.0, 0.0, 0.0)))
-        axis = _vector(joint, "axis", jfail)
+        xyz.append(_vector(joint, "origin_xyz", jfail, default=(0.0, 0.0, 0.0), **_LENGTH))
+        rpy.append(_vector(joint, "origin_rpy", jfail, default=(0.0, 0.0, 0.0), **_ANGLE))
+        axis = _vector(joint, "axis", jfail, **_AXIS)
         norm = float(np.linalg.norm(axis))
         if norm < 1e-12:
             jfail("axis", "must be a non-zero vector")
         axes.append(axis / norm)
         masses.append(_mass(joint, jfail))
-        coms.append(_vector(joint, "com", jfail, default=(0.0, 0.0, 0.0)))
+        coms.append(_vector(joint, "com", jfail, default=(0.0, 0.0, 0.0), **_LENGTH))
         inertias.append(_inertia(joint, jfail))
 
     n = len(joints)
@@ -212,12 +222,13 @@ def _limits(table, n, hover_thrust, fail):
     t_max = _number(table.get("thrust_max", DEFAULT_THRUST_MAX_HOVER_RATIO * hover_thrust), lambda m: fail("thrust_max", m))
     if t_min < 0 or not t_max > t_min:
         fail("thrust_max", f"need 0 <= thrust_min < thrust_max, got {t_min}, {t_max}")
-    torque = np.asarray(
-        _vector(table, "torque_max", fail, default=DEFAULT_TORQUE_MAX)
-        if not isinstance(table.get("torque_max"), (int, float))
-        else [table["torque_max"]] * 3,
-        dtype=np.float64,
-    )
+    if not np.isfinite(t_max):
+        fail("thrust_max", f"the default, {DEFAULT_THRUST_MAX_HOVER_RATIO:g} x hover thrust, is not finite; give one")
+    scalar = table.get("torque_max")
+    if isinstance(scalar, (int, float)) and not isinstance(scalar, bool):
+        torque = np.full(3, _number(scalar, lambda m: fail("torque_max", m)))
+    else:
+        torque = _vector(table, "torque_max", fail, default=DEFAULT_TORQUE_MAX)
     joint = table.get("joint_torque_max", DEFAULT_JOINT_TORQUE_MAX)
     joint = [joint] * n if isinstance(joint, (int, float)) and not isinstance(joint, bool) else joint
     if not isinstance(joint, list) or len(joint) != n:
@@ -238,7 +249,7 @@ def _tool(table, n, fail):
     link = table.get("link", n)
     if isinstance(link, bool) or not isinstance(link, int) or not 0 <= link <= n:
         fail("link", f"must be an integer link index 1..{n} (0: the base), got {link!r}")
-    return link, _vector(table, "offset", fail, default=(0.0, 0.0, 0.0))
+    return link, _vector(table, "offset", fail, default=(0.0, 0.0, 0.0), **_LENGTH)
 
 
 def _reject_unknown(table, allowed, on_unknown):
@@ -247,7 +258,8 @@ def _reject_unknown(table, allowed, on_unknown):
             on_unknown(key)
 
 
-def _vector(table, field, fail, default=None) -> np.ndarray:
+def _vector(table, field, fail, default=None, bound=None, what="") -> np.ndarray:
+    """3 finite numbers; with ``bound``, each at most ``bound`` in size (else ``what`` is the message)."""
     if field not in table:
         if default is None:
             fail(field, "missing")
@@ -255,7 +267,10 @@ def _vector(table, field, fail, default=None) -> np.ndarray:
     value = table[field]
     if not isinstance(value, list) or len(value) != 3:
         fail(field, f"must be a list of 3 numbers, got {value!r}")
-    return np.array([_number(v, lambda m: fail(field, m)) for v in value], dtype=np.float64)
+    vector = np.array([_number(v, lambda m: fail(field, m)) for v in value], dtype=np.float64)
+    if bound is not None and np.max(np.abs(vector)) > bound:
+        fail(field, f"{what}, got {[float(f'{v:.6g}') for v in vector]}")
+    return vector
 
 
 def _mass(table, fail) -> float:

@@ -41,11 +41,24 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from rise_jax.devices import AXIS, draw_mesh
+from rise_jax.devices import AXIS, draw_mesh, host_core_count
 from rise_jax.loop.realism import realism_for_key
 from rise_jax.references import Scenario
 from rise_jax.rollout import OK, Metrics, SimSettings, make_rollout
 from rise_jax.uncertainty import Draw, UncertaintySpec, make_sampler
+
+# An optimistic throughput of one CPU core: draws x plant RK4 steps per second (float32 RISE
+# on the 2-core CI machine gave about 1.05e5 per core, ``experiments/bench.py``). An estimate
+# made with it is a lower bound, so a run it calls too long surely is.
+CPU_STEPS_PER_CORE_S = 2e5
+
+
+def estimate_seconds(n_draws: int, settings: SimSettings, n_devices: int, platform: str = "cpu") -> float | None:
+    """Least wall time of ``n_draws`` rollouts on ``n_devices`` CPU devices, s; None off CPU."""
+    if platform != "cpu":
+        return None
+    plant_steps = settings.n_steps * settings.control_every
+    return n_draws * plant_steps / (CPU_STEPS_PER_CORE_S * max(1, min(n_devices, host_core_count())))
 
 
 def padded_chunk(chunk: int, n_devices: int) -> int:

@@ -4,18 +4,21 @@ Every file goes to a unique temporary file in its own folder and is then moved o
 target with :func:`os.replace` (atomic on POSIX), so a reader, a crash or SIGINT sees
 either the previous file or the new one, never a mix. Checkpoints are also fsynced.
 
-:class:`OutputFolder` is the lock a run takes on its folder: a second run into the same
-folder is refused (naming the holder's pid), and a folder that already holds a run is
-refused unless the caller allows overwriting or resuming it.
+:class:`OutputFolder` is the lock a run takes on its folder (an ``flock`` the kernel
+drops when the process ends): a second run into the same folder is refused (naming the
+holder's pid), and a folder that already holds a run is refused unless the caller allows
+replacing or resuming it.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import fcntl
 import io
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -23,6 +26,8 @@ LOCK_NAME = ".rise-jax.lock"
 _UMASK = os.umask(0)
 os.umask(_UMASK)  # read once: mkstemp creates 0600 files, outputs get the usual 0666 & ~umask
 RUN_MARKER = "run.json"  # written by every command: what ran, so a later run can tell
+CHECKPOINT_NAME = "checkpoint.json"  # what --resume continues from (written by tuning.checkpoint)
+REPLACED_NAME = ".rise-jax-replaced"  # the previous run's files while --force removes them
 
 
 class FolderError(Exception):
@@ -82,29 +87,30 @@ def _fsync_dir(folder: Path) -> None:
             os.close(fd)
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 class OutputFolder:
     """Exclusive use of an output folder for the lifetime of one run.
 
-    ``claim()`` creates the folder, proves it writable, takes the lock file (O_EXCL, with
-    the holder's pid inside; a lock left by a dead process is taken over) and refuses a
+    ``claim()`` creates the folder, takes its lock, proves it writable, and refuses a
     folder that holds a previous run (a ``run.json``) unless ``overwrite`` or ``resume``.
-    ``release()`` removes the lock. Errors are :class:`FolderError` with one line.
+    With ``overwrite`` the previous run's files are removed before the new run writes
+    anything, so a folder never holds the files of two runs. ``release()`` removes the
+    lock file. Errors are :class:`FolderError` with one line.
+
+    **The lock** is an exclusive ``flock`` on ``.rise-jax.lock``, held through an open file
+    for as long as the run lasts. The kernel drops it when the process ends, however it
+    ends (SIGKILL included), so a lock file whose flock is free is stale whatever pid it
+    contains, and the next run takes it over. The pid in the file only names the holder
+    in the message a second run gets.
     """
 
     def __init__(self, path, command: str, overwrite: bool = False, resume: bool = False):
         self.path = Path(path)
         self.command, self.overwrite, self.resume = command, overwrite, resume
-        self._lock: Path | None = None
+        self._fd: int | None = None
+
+    @property
+    def locked(self) -> bool:
+        return self._fd is not None
 
     def check(self) -> None:
         """The checks that need no lock (cheap; run before any work to fail fast)."""
@@ -116,12 +122,25 @@ class OutputFolder:
         self._check_previous_run()
 
     def _check_previous_run(self) -> None:
-        if (self.path / RUN_MARKER).exists() and not (self.overwrite or self.resume):
+        marker = self.path / RUN_MARKER
+        has_run = os.path.lexists(marker)
+        resumable = os.path.lexists(self.path / CHECKPOINT_NAME)
+        if self.resume and has_run and not resumable:
             raise FolderError(
-                f"--out {self.path} already holds a run ({RUN_MARKER}); pass --force to overwrite it"
-                + (" or --resume to continue it" if self.command == "tune" else "")
-                + ", or choose another --out"
+                f"--out {self.path} holds a run that stopped before its first checkpoint, so there is nothing to "
+                "resume; start it again with --force instead of --resume"
             )
+        if not has_run or self.overwrite or self.resume:
+            return
+        if self.command == "tune" and resumable:
+            raise FolderError(
+                f"--out {self.path} already holds a tuning run ({RUN_MARKER}, {CHECKPOINT_NAME}); pass --resume to "
+                "continue it or --force to start again, or choose another --out"
+            )
+        state = "a finished run" if _finished(marker) else "a run that did not finish"
+        raise FolderError(
+            f"--out {self.path} already holds {state} ({RUN_MARKER}); pass --force to replace it, or choose another --out"
+        )
 
     def claim(self) -> "OutputFolder":
         path = self.path
@@ -137,6 +156,8 @@ class OutputFolder:
         try:
             self._check_writable()
             self._check_previous_run()
+            if self.overwrite and os.path.lexists(path / RUN_MARKER):
+                self._remove_previous_run()
         except BaseException:
             self.release()
             raise
@@ -144,26 +165,44 @@ class OutputFolder:
 
     def _take_lock(self) -> None:
         lock = self.path / LOCK_NAME
-        for _ in range(2):
+        for _ in range(10):
             try:
-                fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                holder = _read_pid(lock)
-                if holder is not None and _pid_alive(holder) and holder != os.getpid():
-                    raise FolderError(
-                        f"--out {self.path} is in use by another rise-jax run (pid {holder}); "
-                        "wait for it or choose another --out"
-                    ) from None
-                with contextlib.suppress(FileNotFoundError):
-                    lock.unlink()  # stale: its holder is gone
-                continue
+                fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
             except OSError as exc:
                 raise FolderError(f"--out {self.path} is not writable ({_reason(exc)}); choose another --out") from None
-            with os.fdopen(fd, "w") as f:
-                f.write(f"{os.getpid()}\n")
-            self._lock = lock
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = _read_pid(fd)
+                os.close(fd)
+                who = f"pid {holder}" if holder is not None else "its pid not yet written"
+                raise FolderError(
+                    f"--out {self.path} is in use by another rise-jax run ({who}); wait for it to end, or choose "
+                    "another --out"
+                ) from None
+            except OSError as exc:
+                os.close(fd)
+                raise FolderError(
+                    f"--out {self.path}: cannot lock {lock} ({_reason(exc)}); choose a folder on a local disk"
+                ) from None
+            # The previous holder removes the file when it releases: the flock we got may be on
+            # a file that is no longer at that path. Then try again on the one that is.
+            try:
+                current = os.stat(lock)
+            except FileNotFoundError:
+                current = None
+            if current is None or not os.path.samestat(os.fstat(fd), current):
+                os.close(fd)
+                continue
+            try:
+                os.ftruncate(fd, 0)
+                os.write(fd, f"{os.getpid()}\n".encode())
+            except OSError as exc:
+                os.close(fd)
+                raise FolderError(f"--out {self.path} is not writable ({_reason(exc)}); choose another --out") from None
+            self._fd = fd
             return
-        raise FolderError(f"--out {self.path}: could not take the lock {lock}; remove it if no run is using the folder")
+        raise FolderError(f"--out {self.path}: could not take the lock {lock}; other runs keep replacing it")
 
     def _check_writable(self) -> None:
         try:
@@ -172,11 +211,31 @@ class OutputFolder:
         except OSError as exc:
             raise FolderError(f"--out {self.path} is not writable ({_reason(exc)}); choose another --out") from None
 
+    def _remove_previous_run(self) -> None:
+        """Everything in the folder but the lock goes: first moved into one hidden folder
+        (so a stop part-way leaves no mix of two runs), then deleted."""
+        trash = self.path / REPLACED_NAME
+        try:
+            if os.path.lexists(trash):
+                shutil.rmtree(trash)
+            trash.mkdir()
+            for entry in os.listdir(self.path):
+                if entry not in (LOCK_NAME, REPLACED_NAME):
+                    os.replace(self.path / entry, trash / entry)
+            shutil.rmtree(trash)
+        except OSError as exc:
+            raise FolderError(
+                f"--out {self.path}: cannot remove the previous run ({_reason(exc)}); empty the folder by hand"
+            ) from None
+
     def release(self) -> None:
-        if self._lock is not None:
+        """Remove the lock file, then drop the flock (removing first: no one can lock it in between)."""
+        if self._fd is not None:
             with contextlib.suppress(OSError):
-                self._lock.unlink()
-            self._lock = None
+                (self.path / LOCK_NAME).unlink()
+            with contextlib.suppress(OSError):
+                os.close(self._fd)
+            self._fd = None
 
     def __enter__(self) -> "OutputFolder":
         return self.claim()
@@ -185,9 +244,17 @@ class OutputFolder:
         self.release()
 
 
-def _read_pid(lock: Path) -> int | None:
+def _finished(marker: Path) -> bool:
     try:
-        return int(lock.read_text().strip() or "0") or None
+        return json.loads(marker.read_text()).get("finished") is True
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _read_pid(fd: int) -> int | None:
+    try:
+        text = os.pread(fd, 64, 0).decode("ascii", "replace").strip()
+        return int(text) if text.isdigit() and int(text) > 0 else None
     except (OSError, ValueError):
         return None
 

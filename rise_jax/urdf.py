@@ -96,6 +96,8 @@ def model_document(path, default_joint_torque_max: float) -> tuple[dict, str]:
         if link.name in links:
             fail(f"link '{link.name}' is defined twice")
         links[link.name] = link
+    if not links:
+        fail("no <link> elements: a URDF model needs at least its root link (the multirotor)")
     children, parent_joint = _tree(robot, links, fail)
     chain = _chain(_root(links, parent_joint, fail), children, fail)
     # Every link's body (0: the base, i: moving link i) and its frame in that body's head frame.
@@ -235,6 +237,7 @@ def _check_elements(root, fail):
         missing = [a for a in _INERTIA_ATTRIBUTES if inertia.get(a) is None]
         if missing:
             fail(f"link '{name}': <inertia> lacks {', '.join(missing)} (URDF requires all six entries)")
+        _check_origin(inertial.find("origin"), f"link '{name}': <inertial> ", fail)
     for joint in root.findall("joint"):
         name = joint.get("name")
         if not name:
@@ -243,6 +246,32 @@ def _check_elements(root, fail):
             element = joint.find(end)
             if element is None or not element.get("link"):
                 fail(f"joint '{name}': no <{end} link=...>")
+        _check_origin(joint.find("origin"), f"joint '{name}': ", fail)
+        _check_numbers(joint.find("axis"), "xyz", f"joint '{name}': <axis xyz>", "axis", fail)
+
+
+def _check_origin(origin, where, fail):
+    """The raw <origin xyz rpy> numbers, each within its own bound (rise_jax.model's)."""
+    _check_numbers(origin, "xyz", f"{where}<origin xyz>", "length", fail)
+    _check_numbers(origin, "rpy", f"{where}<origin rpy>", "angle", fail)
+
+
+def _check_numbers(element, attribute, where, kind, fail):
+    """Finite numbers within the model file's bound for ``kind`` (others are left to the later checks)."""
+    from rise_jax.model import _ANGLE, _AXIS, _LENGTH  # model imports this module: import on use
+
+    text = None if element is None else element.get(attribute)
+    if text is None:
+        return
+    try:
+        values = [float(v) for v in text.split()]
+    except ValueError:
+        return  # not numbers: the parser's message says so
+    if len(values) != 3 or not all(np.isfinite(values)):
+        return  # the later checks name these
+    bound = {"length": _LENGTH, "angle": _ANGLE, "axis": _AXIS}[kind]
+    if max(abs(v) for v in values) > bound["bound"]:
+        fail(f"{where}: {bound['what']}, got {[float(f'{v:.6g}') for v in values]}")
 
 
 def _tree(robot, links, fail):

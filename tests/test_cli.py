@@ -197,9 +197,12 @@ def test_previous_run_is_not_overwritten_without_force(tmp_path, capsys):
 def test_second_run_into_a_locked_folder_exits_2_naming_the_pid(tmp_path, capsys):
     out = tmp_path / "locked"
     out.mkdir()
-    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    # A live holder of the lock: it holds the file's flock (a pid alone is not a lock).
+    hold = ("import fcntl, os, sys, time; f = open(sys.argv[1], 'a+'); fcntl.flock(f, fcntl.LOCK_EX); "
+            "f.write(f'{os.getpid()}\\n'); f.flush(); print('held', flush=True); time.sleep(60)")  # fmt: skip
+    holder = subprocess.Popen([sys.executable, "-c", hold, str(out / LOCK_NAME)], stdout=subprocess.PIPE, text=True)
     try:
-        (out / LOCK_NAME).write_text(f"{holder.pid}\n")
+        assert holder.stdout.readline().strip() == "held"
         code, _, err = _run(["simulate", "--duration", "0.02", "--out", str(out)], capsys)
         assert code == 2 and f"pid {holder.pid}" in _one_error_line(err)
         assert not (out / "metrics.json").exists()

@@ -36,9 +36,9 @@ import jax
 import numpy as np
 
 from rise_jax.gains import save_gains
-from rise_jax.output_files import write_bytes, write_json, write_text
+from rise_jax.output_files import CHECKPOINT_NAME, write_bytes, write_json, write_text
 
-CHECKPOINT = "checkpoint.json"
+CHECKPOINT = CHECKPOINT_NAME  # the name rise_jax.output_files checks for --resume
 FORMAT = 1
 HISTORY_FIELDS = ("iteration", "rollouts", "train_loss", "heldout_cost", "best_heldout_cost", "eps", "wall_time_s")
 _REQUIRED = ("fingerprint", "method", "iteration", "history", "best", "rollouts", "wall_time_s", "arrays")
@@ -265,8 +265,16 @@ def _hash_leaves(*trees) -> str:
 
 
 def _model_leaves(model) -> list:
-    """The numbers of an ArmModel (a static dataclass, not a pytree); its name is not part of it."""
-    return [getattr(model, f.name) for f in dataclasses.fields(model) if f.name != "name"]
+    """The numbers of an ArmModel (a static dataclass, not a pytree), with those of the
+    dataclasses it holds (its rotors); names and other text are not part of it."""
+    leaves = []
+    for f in dataclasses.fields(model):
+        value = getattr(model, f.name)
+        if dataclasses.is_dataclass(value):
+            leaves.append(_model_leaves(value))
+        elif value is not None and not isinstance(value, str):
+            leaves.append(value)
+    return leaves
 
 
 def _bounds_hash(param) -> str:

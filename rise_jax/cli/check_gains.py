@@ -45,7 +45,14 @@ def add_arguments(p) -> None:
     common.add_output_flags(p)
 
 
+MAX_DRAWS = 100_000  # draws are evaluated one after another; beyond this a run takes days
+
+
 def prepare(args):
+    if args.draws > MAX_DRAWS:
+        raise common.UsageError(
+            f"--draws {args.draws}: check-gains evaluates the draws one after another; give at most {MAX_DRAWS}"
+        )
     model, nominal, scenario, duration = common.load_problem(args)
     duration = args.duration or duration
     gains = common.load_gains(args, "rise", model, nominal)

@@ -277,10 +277,27 @@ def uncertainty_spec(args, **extra):
     return UncertaintySpec(args.distribution, **values)
 
 
+_WARNINGS: list[str] = []  # found while preparing; printed by main once every input has passed
+
+
+def warn(message: str) -> None:
+    """A warning about the inputs: held back until they have all passed (an error comes alone)."""
+    line = f"warning: {message}"
+    if line not in _WARNINGS:
+        _WARNINGS.append(line)
+
+
+def take_warnings() -> list[str]:
+    """The warnings held back so far (and forget them)."""
+    lines = list(_WARNINGS)
+    _WARNINGS.clear()
+    return lines
+
+
 def warn_theorem2(controller: str, gains: dict, n_joints: int) -> None:
     violations = theorem2_violations(controller, gains, n_joints)
     if violations:
-        print(f"warning: gains violate Theorem 2's 2*Lambda_2 > 1 on {', '.join(violations)}", file=sys.stderr)
+        warn(f"gains violate Theorem 2's 2*Lambda_2 > 1 on {', '.join(violations)}")
 
 
 def say(message: str) -> None:

@@ -15,9 +15,10 @@ import numpy as np
 
 from rise_jax import metrics as schema
 from rise_jax.cli import common
-from rise_jax.montecarlo import draw_mesh, run_montecarlo
+from rise_jax.montecarlo import draw_mesh, estimate_seconds, run_montecarlo
 from rise_jax.montecarlo_report import settings_dict, summarize_result, write_report
 
+MAX_SECONDS_WITHOUT_YES = 86400.0  # a day
 # tolerance flag -> per-draw metric (rise_jax.metrics.SCALAR_METRICS)
 TOLERANCES = {
     "tol_position": "final_rms_position_error_norm_m",
@@ -53,6 +54,7 @@ def add_arguments(p) -> None:
                    help="rad, tolerance on the final-window RMS joint error norm")  # fmt: skip
     p.add_argument("--confidence", type=common.fraction_open, default=0.95,
                    help="level of the Clopper-Pearson intervals")  # fmt: skip
+    p.add_argument("--yes", action="store_true", help="run even when the estimated time is beyond a day")
     common.add_output_flags(p)
 
 
@@ -91,10 +93,11 @@ def prepare(args):
     for controller, path in zip(controllers, files):  # every input resolved before any compile
         gains[controller] = common.load_gains(args, controller, model, nominal, path=path)
         common.warn_theorem2(controller, gains[controller], model.n_joints)
+    _check_run_time(args, settings, len(controllers))
 
     def work(out: Path) -> int:
         key = jax.random.PRNGKey(args.seed)
-        mesh = draw_mesh()
+        mesh = _mesh(min(args.chunk, args.draws))
         results = []
         for controller in controllers:
             common.say(f"{controller}: compiling…")
@@ -122,6 +125,27 @@ def prepare(args):
         return 0
 
     return work
+
+
+def _mesh(chunk: int):
+    """The draw mesh, on no more devices than a chunk has draws (more would only run padding)."""
+    devices = jax.devices()
+    if jax.process_count() == 1 and len(devices) > chunk:
+        devices = devices[:chunk]
+    return draw_mesh(devices)
+
+
+def _check_run_time(args, settings, n_controllers: int) -> None:
+    """Refuse a run estimated beyond a day (a lower bound, rise_jax.montecarlo) without --yes."""
+    if args.yes:
+        return
+    n_devices = min(jax.device_count(), args.chunk, args.draws)
+    seconds = estimate_seconds(args.draws * n_controllers, settings, n_devices, jax.default_backend())
+    if seconds is not None and seconds > MAX_SECONDS_WITHOUT_YES:
+        raise common.UsageError(
+            f"--draws {args.draws}: this run would take at least {seconds / 86400:.3g} days ({seconds:.3g} s) on "
+            f"{n_devices} CPU device(s); use fewer --draws or a shorter --duration, or pass --yes to run it anyway"
+        )
 
 
 def _progress(controller):

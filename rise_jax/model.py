@@ -21,6 +21,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from rise_jax.dynamics import zero_pose_mass_diagonal
+from rise_jax.field_bounds import ANGLE as _ANGLE
+from rise_jax.field_bounds import AXIS as _AXIS
+from rise_jax.field_bounds import LENGTH as _LENGTH
+from rise_jax.field_bounds import MAX_GRAVITY
 from rise_jax.inertia import check_inertia
 from rise_jax.loop.rotors import parse_rotors
 from rise_jax.textfiles import finite_number as _number
@@ -119,13 +123,6 @@ MAX_MASS = 1e6  # kg
 MAX_INERTIA = 1e6  # kg m^2
 # Bounds on the raw geometry, checked field by field before anything is derived from it, so
 # a typo is reported on the field that holds it (not on a mass matrix built from it).
-MAX_LENGTH = 1e3  # m: |origin_xyz|, |com|, |tool offset| per component
-MAX_AXIS = 1e6  # |axis| per component (an axis is a direction; it is normalised)
-MAX_ANGLE = 4 * np.pi  # rad: |origin_rpy| per component, two turns either way
-MAX_GRAVITY = 1e3  # m/s^2, about 100 g
-_LENGTH = {"bound": MAX_LENGTH, "what": f"entries must be at most {MAX_LENGTH:g} m in size"}
-_ANGLE = {"bound": MAX_ANGLE, "what": "angles must be within +-4 pi rad (two turns either way)"}
-_AXIS = {"bound": MAX_AXIS, "what": f"entries must be at most {MAX_AXIS:g} in size (a direction, e.g. [0, 0, 1])"}
 _JOINT_KEYS = {"origin_xyz", "origin_rpy", "axis", "mass", "com", "inertia"}
 
 

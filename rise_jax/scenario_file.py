@@ -126,6 +126,10 @@ import math
 from importlib import resources
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
+import numpy as np
+
 from rise_jax.inverse_kinematics import end_effector_reference
 from rise_jax.references import (
     Reference,
@@ -135,6 +139,7 @@ from rise_jax.references import (
     reference_channel_names,
     sinusoids,
 )
+from rise_jax.resample import DENSE_SPACING, dense_spacing, least_squares_knots
 from rise_jax.splines import DEGREE, INTERPOLATIONS, MIN_POINTS, interpolating_spline
 from rise_jax.textfiles import finite_number as _number
 from rise_jax.textfiles import read_toml
@@ -149,6 +154,7 @@ _TOOL_WAYPOINT_KEYS = ("t", "x", "y", "z")
 _CHANNEL_KEYS = ("offset", "terms")
 _DATA_KEYS = ("waypoints", "csv")
 _OPTION_KEY = "interpolation"  # with a data channel or [end_effector]: one of INTERPOLATIONS
+_FIT_KEYS = ("resample", "tolerance")  # with a data channel: a least-squares fit onto knots (rise_jax.resample)
 _WAYPOINT_KEYS = ("t", "value")
 _CSV_COLUMNS = ("t", "value")  # header of a channel's CSV file
 _TERM_KEYS = ("amplitude", "omega", "frequency_hz", "phase")
@@ -333,7 +339,11 @@ def _parse_group(doc, group, names, groups, n_joints, fail, dtype, base) -> Sinu
             else:
                 t, value = _read_csv(spec["csv"], where, fail, base, _CSV_COLUMNS)
                 samples[index] = (t, value)
+            samples[index] = _fitted(samples[index], spec, options[index], where, given_data[0], fail)
             continue
+        for key in _FIT_KEYS:
+            if key in spec:
+                fail(where, key, "is for a data channel ('waypoints' or 'csv'); a sinusoid needs none")
         if _OPTION_KEY in spec:
             fail(where, _OPTION_KEY, "is for a data channel ('waypoints' or 'csv'); a sinusoid needs none")
         if "offset" in spec:
@@ -355,7 +365,7 @@ def _parse_group(doc, group, names, groups, n_joints, fail, dtype, base) -> Sinu
 
 def _check_channel_keys(spec, where, data_allowed, fail):
     for key in spec:
-        if key in _CHANNEL_KEYS or (data_allowed and key in (*_DATA_KEYS, _OPTION_KEY)):
+        if key in _CHANNEL_KEYS or (data_allowed and key in (*_DATA_KEYS, _OPTION_KEY, *_FIT_KEYS)):
             continue
         if key in _DATA_KEYS:
             msg = "waypoints and csv are for reference channels; a disturbance channel is 'offset' and 'terms'"
@@ -407,6 +417,40 @@ def _parse_waypoints(spec, where, fail) -> tuple[list[float], list[float]]:
                 "times must be strictly increasing",
             )
     return t, value
+
+
+def _fitted(samples, spec, interpolation, where, source, fail):
+    """The samples to interpolate: as given, or with ``resample`` the least-squares knots
+    (rise_jax.resample), checked against ``tolerance``. Samples closer than DENSE_SPACING
+    without ``resample`` are refused: a spline through them differentiates their noise."""
+    t, value = samples
+    if "resample" not in spec:
+        if "tolerance" in spec:
+            fail(where, "tolerance", "is the largest |fit - sample| of 'resample'; add resample = STEP (s)")
+        smallest = dense_spacing(t)
+        if smallest is not None:
+            fail(where, source, f"samples {smallest:.3g} s apart, far below the {DENSE_SPACING:g} s a reference "
+                 "needs: a spline through every sample differentiates their noise; add resample = 0.01 and "
+                 "tolerance = (the largest |fit - sample| you accept, channel units) to fit knots by least squares")  # fmt: skip
+        return samples
+    step = _number(spec["resample"], lambda m: fail(where, "resample", m))
+    if "tolerance" not in spec:
+        fail(where, "tolerance", "missing; resample needs the largest |fit - sample| accepted (channel units)")
+    tolerance = _number(spec["tolerance"], lambda m: fail(where, "tolerance", m))
+    if not tolerance > 0:
+        fail(where, "tolerance", f"must be > 0 (channel units), got {tolerance:g}")
+    try:
+        knots, values = least_squares_knots(t, value, step)
+    except ValueError as e:
+        fail(where, "resample", str(e))
+    spline = interpolating_spline([(knots, values)], DEGREE, interpolation=interpolation)
+    fit = np.asarray(jax.vmap(spline)(jnp.asarray(t)))[:, 0]
+    residual = np.abs(fit - np.asarray(value))
+    worst = int(np.argmax(residual))
+    if residual[worst] > tolerance:
+        fail(where, "tolerance", f"the fit with resample = {step:g} s misses the sample at t = {t[worst]:.6g} s by "
+             f"{residual[worst]:.3g} (tolerance {tolerance:g}); use a shorter resample step or a larger tolerance")  # fmt: skip
+    return knots.tolist(), values.tolist()
 
 
 def _interpolation(spec, where, fail) -> str:

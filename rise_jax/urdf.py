@@ -56,6 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rise_jax.field_bounds import ANGLE, AXIS, LENGTH
 from rise_jax.inertia import RigidBody, check_inertia, combine, transformed
 from rise_jax.textfiles import finite_number, read_toml
 
@@ -258,8 +259,6 @@ def _check_origin(origin, where, fail):
 
 def _check_numbers(element, attribute, where, kind, fail):
     """Finite numbers within the model file's bound for ``kind`` (others are left to the later checks)."""
-    from rise_jax.model import _ANGLE, _AXIS, _LENGTH  # model imports this module: import on use
-
     text = None if element is None else element.get(attribute)
     if text is None:
         return
@@ -269,7 +268,7 @@ def _check_numbers(element, attribute, where, kind, fail):
         return  # not numbers: the parser's message says so
     if len(values) != 3 or not all(np.isfinite(values)):
         return  # the later checks name these
-    bound = {"length": _LENGTH, "angle": _ANGLE, "axis": _AXIS}[kind]
+    bound = {"length": LENGTH, "angle": ANGLE, "axis": AXIS}[kind]
     if max(abs(v) for v in values) > bound["bound"]:
         fail(f"{where}: {bound['what']}, got {[float(f'{v:.6g}') for v in values]}")
 

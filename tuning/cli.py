@@ -190,6 +190,8 @@ def prepare(args):
         if param.projected:
             print(f"initial gains projected into their bounds on: {', '.join(sorted(set(param.projected)))}")
         start = time.perf_counter()
+        if family is not None and family.end_effector is not None:
+            common.say("sampling the family's tool paths: inverse kinematics for every draw (compiling…)")
         tuner = Tuner(problem, config, param)
         files = RunFiles(out, args.controller)
         try:

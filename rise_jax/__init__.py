@@ -10,31 +10,89 @@ Start here::
 The curated API below covers models, one rollout, batches of uncertainty draws and gains
 files; the physics (dynamics, kinematics, the decoupled form of eq. (3)-(5)) is in its
 modules. Gain tuning is the layer above this library: ``import tuning`` (``tuning.tune``).
+
+The names below are loaded on first use (PEP 562): ``import rise_jax`` alone loads no
+numerical library, so a command that needs only some modules (``rise-jax --help``) starts
+without JAX.
 """
 
-from rise_jax.controllers import ControlSettings, make_controller
-from rise_jax.decoupled import DecoupledForm, decoupled_accelerations, decoupled_form, split_disturbance
-from rise_jax.dynamics import (
-    coriolis_term,
-    energy,
-    forward_dynamics,
-    gravity_vector,
-    input_matrix,
-    inverse_dynamics,
-    mass_matrix,
-)
-from rise_jax.gains import default_gains, load_gains, save_gains
-from rise_jax.inverse_kinematics import end_effector_scenario
-from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix, system_com, tool_position
-from rise_jax.metrics import rollout_dict
-from rise_jax.model import ArmModel, PhysicalParams, load_model, paper_model
-from rise_jax.montecarlo import MonteCarloResult, run_montecarlo
-from rise_jax.problem import load_problem
-from rise_jax.references import Scenario, paper_scenario
-from rise_jax.rollout import STATUS_NAMES, Metrics, RolloutResult, SimSettings, Trajectory, make_rollout
-from rise_jax.scenario_file import load_scenario
-from rise_jax.simulation import SimulationResult, simulate
-from rise_jax.uncertainty import UncertaintySpec, sample_draws, scale_params
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from rise_jax.controllers import ControlSettings, make_controller
+    from rise_jax.decoupled import DecoupledForm, decoupled_accelerations, decoupled_form, split_disturbance
+    from rise_jax.dynamics import (
+        coriolis_term,
+        energy,
+        forward_dynamics,
+        gravity_vector,
+        input_matrix,
+        inverse_dynamics,
+        mass_matrix,
+    )
+    from rise_jax.gains import default_gains, load_gains, save_gains
+    from rise_jax.inverse_kinematics import end_effector_scenario
+    from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix, system_com, tool_position
+    from rise_jax.metrics import rollout_dict
+    from rise_jax.model import ArmModel, PhysicalParams, load_model, paper_model
+    from rise_jax.montecarlo import MonteCarloResult, run_montecarlo
+    from rise_jax.problem import load_problem
+    from rise_jax.references import Scenario, paper_scenario
+    from rise_jax.rollout import STATUS_NAMES, Metrics, RolloutResult, SimSettings, Trajectory, make_rollout
+    from rise_jax.scenario_file import load_scenario
+    from rise_jax.simulation import SimulationResult, simulate
+    from rise_jax.uncertainty import UncertaintySpec, sample_draws, scale_params
+
+# public name -> the module that defines it
+_WHERE = {
+    "ArmModel": "rise_jax.model",
+    "ControlSettings": "rise_jax.controllers",
+    "DecoupledForm": "rise_jax.decoupled",
+    "Metrics": "rise_jax.rollout",
+    "MonteCarloResult": "rise_jax.montecarlo",
+    "PhysicalParams": "rise_jax.model",
+    "RolloutResult": "rise_jax.rollout",
+    "STATUS_NAMES": "rise_jax.rollout",
+    "Scenario": "rise_jax.references",
+    "SimSettings": "rise_jax.rollout",
+    "SimulationResult": "rise_jax.simulation",
+    "Trajectory": "rise_jax.rollout",
+    "UncertaintySpec": "rise_jax.uncertainty",
+    "coriolis_term": "rise_jax.dynamics",
+    "decoupled_accelerations": "rise_jax.decoupled",
+    "decoupled_form": "rise_jax.decoupled",
+    "default_gains": "rise_jax.gains",
+    "end_effector_scenario": "rise_jax.inverse_kinematics",
+    "energy": "rise_jax.dynamics",
+    "euler_rate_matrix": "rise_jax.kinematics",
+    "euler_zyx_matrix": "rise_jax.kinematics",
+    "forward_dynamics": "rise_jax.dynamics",
+    "gravity_vector": "rise_jax.dynamics",
+    "input_matrix": "rise_jax.dynamics",
+    "inverse_dynamics": "rise_jax.dynamics",
+    "load_gains": "rise_jax.gains",
+    "load_model": "rise_jax.model",
+    "load_problem": "rise_jax.problem",
+    "load_scenario": "rise_jax.scenario_file",
+    "make_controller": "rise_jax.controllers",
+    "make_rollout": "rise_jax.rollout",
+    "mass_matrix": "rise_jax.dynamics",
+    "paper_model": "rise_jax.model",
+    "paper_scenario": "rise_jax.references",
+    "rollout_dict": "rise_jax.metrics",
+    "run_montecarlo": "rise_jax.montecarlo",
+    "sample_draws": "rise_jax.uncertainty",
+    "save_gains": "rise_jax.gains",
+    "scale_params": "rise_jax.uncertainty",
+    "simulate": "rise_jax.simulation",
+    "split_disturbance": "rise_jax.decoupled",
+    "system_com": "rise_jax.kinematics",
+    "tool_position": "rise_jax.kinematics",
+}
 
 __all__ = [
     "STATUS_NAMES",
@@ -81,3 +139,20 @@ __all__ = [
     "system_com",
     "tool_position",
 ]
+
+
+def __getattr__(name: str):
+    """A public name (loaded from its module), or a submodule (``rise_jax.kinematics``)."""
+    module = _WHERE.get(name)
+    if module is not None:
+        value = getattr(importlib.import_module(module), name)
+    elif not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
+        value = importlib.import_module(f"{__name__}.{name}")
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value  # later look-ups find it directly
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

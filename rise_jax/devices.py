@@ -16,10 +16,13 @@ On a machine with a GPU the default devices are the GPUs and this changes nothin
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
 
-import jax
-import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+if TYPE_CHECKING:
+    from jax.sharding import Mesh
+
+# JAX and numpy are imported where they are used: the command line reads the device
+# settings before it parses its flags, and ``rise-jax --help`` loads no numerical library.
 
 AXIS = "draws"
 ENV_OVERRIDE = "RISE_JAX_CPU_DEVICES"  # e.g. 1 to keep JAX's single CPU device
@@ -43,6 +46,8 @@ def use_cpu_cores(count: int | None = None) -> int:
     """
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return 0
+    import jax
+
     if jax.config.jax_num_cpu_devices != -1:
         return 0
     if count is None:
@@ -74,6 +79,10 @@ def device_count_warning(requested: int) -> str | None:
 
 def draw_mesh(devices=None) -> Mesh:
     """A 1-D mesh with axis ``"draws"`` over ``devices`` (default: every global device)."""
+    import jax
+    import numpy as np
+    from jax.sharding import Mesh
+
     devices = jax.devices() if devices is None else list(devices)
     return Mesh(np.asarray(devices), (AXIS,))
 
@@ -84,6 +93,10 @@ def shard_draws(tree, mesh: Mesh | None = None):
     When the leading size is not a multiple of the mesh size the tree is returned as it
     is (one device runs it), so callers need not pad.
     """
+    import jax
+    import numpy as np
+    from jax.sharding import NamedSharding, PartitionSpec
+
     mesh = draw_mesh() if mesh is None else mesh
     size = int(mesh.devices.size)
     leaves = jax.tree.leaves(tree)

@@ -16,7 +16,6 @@ from xml.sax.saxutils import quoteattr
 
 import jax
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix
 
@@ -25,8 +24,11 @@ def _quat_wxyz(rotation: np.ndarray) -> np.ndarray:
     """Unit quaternion of a rotation matrix in MuJoCo's order (w, x, y, z).
 
     scipy returns (x, y, z, w); the reorder is written out because ``scalar_first`` needs
-    scipy >= 1.14 and the project supports older versions.
+    scipy >= 1.14 and the project supports older versions. scipy is imported here, where
+    it is used, so importing this module (``rise-jax view``) does not load it.
     """
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_matrix(rotation).as_quat()[[3, 0, 1, 2]]
 
 

@@ -26,6 +26,12 @@ result (write files from ``jax.process_index() == 0`` only). Not tested on multi
 good step and reports a status and the failing control step (``rise_jax.rollout``);
 lanes of a vmapped batch are computed independently, so one divergent draw leaves the
 other draws of its chunk bit-for-bit unchanged (tested).
+
+**The worst draws, replayed.** :func:`worst_draws` ranks a run's draws (failures first,
+earliest first; then the largest final-window RMS true-CoM error) and
+:func:`simulate_draw` runs one draw alone from (key, index), recording its trajectory:
+the same plant, disturbance and sensor noise as in the batch, so its metrics are the
+batch's (tested to 1e-9 relative).
 """
 
 from __future__ import annotations
@@ -43,8 +49,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from rise_jax.devices import AXIS, draw_mesh, host_core_count
 from rise_jax.loop.realism import realism_for_key
+from rise_jax.metrics import TRUE_ERROR, per_draw
 from rise_jax.references import Scenario
-from rise_jax.rollout import OK, Metrics, SimSettings, make_rollout
+from rise_jax.rollout import OK, Metrics, RolloutResult, SimSettings, make_rollout
 from rise_jax.uncertainty import Draw, UncertaintySpec, make_sampler
 
 # An optimistic throughput of one CPU core: draws x plant RK4 steps per second (float32 RISE
@@ -295,3 +302,58 @@ def run_montecarlo(
         n_devices=n_dev,
         chunk=size,
     )
+
+
+def worst_draws(metrics: Metrics, settings: SimSettings, k: int) -> np.ndarray:
+    """Positions (into the run's draw axis) of the ``k`` worst draws, worst first.
+
+    Failed draws come first, the earliest failure first; then the draws that finished,
+    the largest final-window RMS true-CoM error (``final_rms_position_error_norm_m``)
+    first. Ties keep the draw order. ``metrics``: leaves (N, ...), host or device arrays.
+    """
+    status = np.asarray(metrics.status)
+    failed = status != OK
+    step = np.asarray(metrics.failure_step, np.float64)
+    error = np.nan_to_num(per_draw(metrics, settings)[TRUE_ERROR], nan=np.inf)
+    # lexsort: the last key is the primary one
+    order = np.lexsort((np.where(failed, 0.0, -error), np.where(failed, step, 0.0), ~failed))
+    return order[: max(0, int(k))]
+
+
+def make_draw_simulator(model, controller: str, nominal, scenario: Scenario, spec: UncertaintySpec,
+                        settings: SimSettings) -> Callable:  # fmt: skip
+    """``simulate(gains, key, index) -> RolloutResult``: draw ``index`` of ``key`` alone, with
+    its trajectory recorded (jitted once; every index reuses the compiled program).
+
+    The draw is sampled from (key, index) as :func:`run_montecarlo` samples it, and run with
+    the same plant, disturbance, sensor noise and realism draw, so its metrics are those
+    of the batch. The simulation's dtype is the nominal's, as in :func:`run_montecarlo`.
+    """
+    settings = dataclasses.replace(settings, record=True)
+    dtype = jnp.asarray(nominal.base_mass).dtype
+    cast = lambda tree: jax.tree.map(lambda x: np.asarray(x, dtype), tree)
+    nominal = cast(nominal)
+    scenario = Scenario(*(cast(s) for s in scenario))
+    sampler = jax.jit(make_sampler(nominal, scenario.disturbance, spec))
+    rollout = make_rollout(model, controller, settings)
+
+    @jax.jit
+    def one(draw: Draw, gains) -> RolloutResult:
+        vehicle = realism_for_key(settings.realism, model, dtype, draw.noise_key)
+        run_scenario = Scenario(scenario.reference, draw.disturbance)
+        return rollout(draw.params, nominal, gains, run_scenario, key=draw.noise_key, realism_params=vehicle)
+
+    def simulate(gains, key, index) -> RolloutResult:
+        # Sampled by its own program and brought to the host, as in run_montecarlo, so the
+        # rollout starts from the very same numbers.
+        draw = jax.tree.map(np.asarray, sampler(key, np.uint32(index)))
+        draw = jax.tree.map(lambda x: x.astype(dtype) if np.issubdtype(x.dtype, np.floating) else x, draw)
+        return one(draw, cast(gains))
+
+    return simulate
+
+
+def simulate_draw(model, controller: str, nominal, gains: dict, scenario: Scenario, spec: UncertaintySpec,
+                  key, index: int, settings: SimSettings) -> RolloutResult:  # fmt: skip
+    """Draw ``index`` of ``key`` alone, recorded (:func:`make_draw_simulator`, for one draw)."""
+    return make_draw_simulator(model, controller, nominal, scenario, spec, settings)(gains, key, index)

@@ -32,7 +32,8 @@ import os
 import sys
 from pathlib import Path
 
-from rise_jax.cli import common
+from rise_jax.cli import Command, UsageError
+from rise_jax.output_files import write_json
 
 ENV_DIR = "RISE_JAX_CACHE_DIR"
 ENV_OFF = "RISE_JAX_NO_CACHE"
@@ -146,8 +147,6 @@ def record_entries(path: Path | None) -> None:
     """Record every entry's size, time and sha256 in the manifest (rehashing only changed files)."""
     if path is None:
         return
-    from rise_jax.output_files import write_json
-
     old, new = _read_manifest(path), {}
     for file in entries(path):
         try:
@@ -199,7 +198,7 @@ def add_arguments(p) -> None:
 def prepare(args):
     path = cache_dir()
     if path.exists() and not path.is_dir():
-        raise common.UsageError(f"compilation cache {path} is not a folder; set ${ENV_DIR} to a folder")
+        raise UsageError(f"compilation cache {path} is not a folder; set ${ENV_DIR} to a folder")
 
     def work(_out) -> int:
         if args.action == "clear":
@@ -218,7 +217,7 @@ def prepare(args):
     return work
 
 
-COMMAND = common.Command(
+COMMAND = Command(
     name="cache",
     help="the compilation cache: info (folder, entries, size) or clear",
     description=__doc__.split("\n\n")[0] + " `info` prints its folder, entry count and size; `clear` deletes it.",

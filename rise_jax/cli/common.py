@@ -10,13 +10,18 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from collections.abc import Callable
 from dataclasses import replace
-from typing import NamedTuple
 
 import jax
 
+from rise_jax.cli import (  # noqa: F401 -- defined with the standard library alone (rise_jax.cli)
+    Command,
+    UsageError,
+    say,
+    take_warnings,
+    warn,
+)
 from rise_jax.controllers import (
     CONTROLLERS,  # noqa: F401 -- every command's --controller choices
     ControlSettings,
@@ -29,26 +34,6 @@ from rise_jax.rollout import SimSettings
 from rise_jax.uncertainty import UncertaintySpec
 
 DISTRIBUTIONS = ("uniform", "normal", "scale")
-
-
-class UsageError(Exception):
-    """Bad input found after parsing (files, values); reported as one line, exit 2."""
-
-
-class Command(NamedTuple):
-    """A subcommand, registered through the ``rise_jax.commands`` entry-point group.
-
-    ``prepare(args)`` validates and loads everything cheap (files, settings) and returns
-    ``work(out)``, which does the run into the claimed output folder and returns the exit
-    code. Nothing compiles before ``work``.
-    """
-
-    name: str
-    help: str
-    description: str
-    add_arguments: Callable[[argparse.ArgumentParser], None]
-    prepare: Callable[[argparse.Namespace], Callable]
-    output: str = "folder"  # what --out names: "folder" (claimed and locked) or "file" (written atomically)
 
 
 # --- value checks (argparse types: a bad value is a one-line usage error) ------------------
@@ -277,29 +262,7 @@ def uncertainty_spec(args, **extra):
     return UncertaintySpec(args.distribution, **values)
 
 
-_WARNINGS: list[str] = []  # found while preparing; printed by main once every input has passed
-
-
-def warn(message: str) -> None:
-    """A warning about the inputs: held back until they have all passed (an error comes alone)."""
-    line = f"warning: {message}"
-    if line not in _WARNINGS:
-        _WARNINGS.append(line)
-
-
-def take_warnings() -> list[str]:
-    """The warnings held back so far (and forget them)."""
-    lines = list(_WARNINGS)
-    _WARNINGS.clear()
-    return lines
-
-
 def warn_theorem2(controller: str, gains: dict, n_joints: int) -> None:
     violations = theorem2_violations(controller, gains, n_joints)
     if violations:
         warn(f"gains violate Theorem 2's 2*Lambda_2 > 1 on {', '.join(violations)}")
-
-
-def say(message: str) -> None:
-    """A progress line on stderr (results go to stdout)."""
-    print(message, file=sys.stderr, flush=True)

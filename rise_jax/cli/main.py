@@ -2,14 +2,22 @@
 
 Subcommands are found through the ``rise_jax.commands`` entry-point group (see
 ``pyproject.toml``): the library registers ``gains``, ``simulate``, ``montecarlo`` and
-``check-gains``; the ``tuning`` package registers ``tune``. So the command knows every
-subcommand without the library importing the layers above it.
+``check-gains``; the ``tuning`` package registers ``tune``; ``cache`` and ``view`` belong
+to the command itself. So the command knows every subcommand without the library
+importing the layers above it.
+
+**Start-up.** Only the subcommand that runs is loaded (``EntryPoint.load``): ``rise-jax
+simulate`` does not import the tuning package. ``rise-jax --help`` loads none of them: it
+lists :data:`SUMMARIES`, each command's one-line ``help`` (a test checks them against the
+commands), so it starts without JAX (docs/performance.md, "Start-up").
 
 Every run goes through :func:`main`'s one path: parse (numeric flags checked by their
-types) -> ``prepare`` (files and settings, nothing compiled) -> claim the output folder
-(created, write-tested, locked) -> compilation cache -> the work. Bad input anywhere on
-that path exits 2 with one line on stderr. Warnings found while preparing (Theorem 2's
-gain condition) are printed once the inputs have passed, so an error is one line alone.
+types) -> compilation cache -> ``prepare`` (files and settings) -> claim the output
+folder (created, write-tested, locked) -> the work. The cache comes before ``prepare``
+because loading a model evaluates small JAX functions, whose compiled programs it keeps
+too. Bad input anywhere on that path exits 2 with one line on stderr. Warnings found
+while preparing (Theorem 2's gain condition, the cache's own notes) are printed once the
+inputs have passed, so an error is one line alone.
 
 **Interrupts.** Run as the ``rise-jax`` program, the work runs in a worker thread while
 the main thread waits for it in short steps, so SIGINT and SIGTERM are seen within a
@@ -25,6 +33,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import io
 import os
 import signal
 import sys
@@ -33,14 +42,35 @@ import time
 from importlib import metadata
 from pathlib import Path
 
-from rise_jax.cli import cache, check_gains, common, gains, montecarlo, simulate
+from rise_jax.cli import Command, UsageError, hold, take_warnings, warn
 from rise_jax.cli.cache import enable_compilation_cache, record_entries
-from rise_jax.cli.common import Command, UsageError
 from rise_jax.devices import device_count_warning, use_cpu_cores
 from rise_jax.output_files import LOCK_NAME, RUN_MARKER, FolderError, OutputFolder, write_json
 
 ENTRY_POINT_GROUP = "rise_jax.commands"
-ORDER = ("gains", "simulate", "montecarlo", "tune", "check-gains", "cache")
+# The documented subcommands, in the order --help lists them, with each one's ``help`` line:
+# the top-level help shows these without importing the commands (tests/test_view.py checks
+# that each matches its command's own).
+SUMMARIES = {
+    "gains": "write a complete gains file for a model (any joint count) -> gains.json",
+    "simulate": "one closed-loop rollout -> metrics.json, trajectory.npz, errors.png, tool.png",
+    "montecarlo": "uncertainty draws -> summary.json, draws.csv, histogram",
+    "tune": "tune gains by gradient over uncertainty draws -> gains.json, report.json",
+    "check-gains": "evaluate Lemma 2 / Theorem 2 gain conditions over uncertainty draws -> check.json, nd.png",
+    "cache": "the compilation cache: info (folder, entries, size) or clear",
+    "view": "replay a run's trajectory.npz in MuJoCo's viewer",
+}
+ORDER = tuple(SUMMARIES)
+# The library's commands as pyproject.toml registers them: found here in a source tree that
+# was never installed (no entry points).
+LIBRARY = {
+    "gains": "rise_jax.cli.gains:COMMAND",
+    "simulate": "rise_jax.cli.simulate:COMMAND",
+    "montecarlo": "rise_jax.cli.montecarlo:COMMAND",
+    "check-gains": "rise_jax.cli.check_gains:COMMAND",
+}
+# The command's own subcommands, present whatever is installed.
+OWN = {"cache": "rise_jax.cli.cache:COMMAND", "view": "rise_jax.cli.view:COMMAND"}
 INTERRUPT_GRACE_S = 0.5  # how long interrupted work may take to finish its own clean-up
 DESCRIPTION = (
     "Differentiable simulation of an aerial manipulator under RISE control (Lee, Byun, Kim, L-CSS 2022): "
@@ -66,30 +96,63 @@ def version() -> str:
         return "unknown (not installed)"
 
 
-def commands() -> list[Command]:
-    """Registered subcommands, in the documented order (then any others by name)."""
-    found = {}
-    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-        command = ep.load()
-        found[command.name] = command
+def registered() -> dict[str, metadata.EntryPoint]:
+    """Every subcommand's entry point by name, none of them loaded yet."""
+    found = {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
     if not found:  # a source tree that was never installed: the library's own commands
-        found = {c.name: c for c in (simulate.COMMAND, montecarlo.COMMAND, check_gains.COMMAND, gains.COMMAND)}
-    found.setdefault(cache.COMMAND.name, cache.COMMAND)  # the command's own housekeeping
-    rank = {name: i for i, name in enumerate(ORDER)}
-    return sorted(found.values(), key=lambda c: (rank.get(c.name, len(ORDER)), c.name))
+        found = {name: metadata.EntryPoint(name, value, ENTRY_POINT_GROUP) for name, value in LIBRARY.items()}
+    for name, value in OWN.items():  # the command's own housekeeping and viewer
+        found.setdefault(name, metadata.EntryPoint(name, value, ENTRY_POINT_GROUP))
+    return found
 
 
-def build_parser(available: list[Command]) -> argparse.ArgumentParser:
+def _rank(name: str):
+    rank = {n: i for i, n in enumerate(ORDER)}
+    return rank.get(name, len(ORDER)), name
+
+
+def commands() -> list[Command]:
+    """Registered subcommands, loaded, in the documented order (then any others by name)."""
+    return sorted((ep.load() for ep in registered().values()), key=lambda c: _rank(c.name))
+
+
+def build_parser(available: list[Command], listed: dict[str, str] | None = None) -> argparse.ArgumentParser:
+    """The parser of ``available`` (loaded commands, with their flags); ``listed`` (name ->
+    help line) adds subcommands shown in ``--help`` without their flags."""
     parser = Parser(prog="rise-jax", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"rise-jax {version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=Parser)
-    for command in available:
+    entries = {c.name: c for c in available}
+    names = sorted(set(entries) | set(listed or {}), key=_rank)
+    for name in names:
+        command = entries.get(name)
+        if command is None:
+            sub.add_parser(name, help=listed[name])
+            continue
         p = sub.add_parser(
             command.name, help=command.help, description=command.description,
             formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         )  # fmt: skip
         command.add_arguments(p)
     return parser
+
+
+def _command_word(words: list[str]) -> str | None:
+    """The subcommand named on the command line: its first word that is not an option (the
+    top level's own options, --help and --version, take no value)."""
+    return next((w for w in words if not w.startswith("-")), None)
+
+
+def _parser_for(words: list[str]) -> tuple[argparse.ArgumentParser, dict[str, Command]]:
+    """A parser that has loaded only the subcommand ``words`` name (none for --help)."""
+    found = registered()
+    name = _command_word(words)
+    available = [found[name].load()] if name in found else []
+    listed = {}
+    for other, ep in found.items():
+        if other != name:
+            listed[other] = SUMMARIES[other] if other in SUMMARIES else ep.load().help
+    return build_parser(available, listed), {c.name: c for c in available}
 
 
 @contextlib.contextmanager
@@ -111,16 +174,17 @@ def _sigterm_as_interrupt():
 def main(argv=None) -> int:
     """Run one command; returns its exit code. ``argv`` None: this process is the ``rise-jax``
     program (work in a worker thread; an interrupt ends the process, module docstring)."""
-    available = commands()
-    args = build_parser(available).parse_args(argv)
-    command = next(c for c in available if c.name == args.command)
+    words = sys.argv[1:] if argv is None else [str(w) for w in argv]
+    parser, loaded = _parser_for(words)
+    args = parser.parse_args(words)
+    command = loaded[args.command]
     prefix = f"rise-jax {command.name}"
-    common.take_warnings()  # none left over from an earlier call in this process
+    take_warnings()  # none left over from an earlier call in this process
     owns_process = argv is None
     code = None
     with _sigterm_as_interrupt():
         try:
-            code = _run(command, args, owns_process)
+            code = _run(command, args, owns_process, words)
         except (UsageError, FolderError) as exc:
             print(f"{prefix}: error: {exc}", file=sys.stderr)
             code = 2
@@ -148,14 +212,14 @@ def _end_process(code: int) -> None:
     os._exit(code)
 
 
-def _run(command: Command, args, owns_process: bool = False) -> int:
+def _run(command: Command, args, owns_process: bool = False, words: list[str] | None = None) -> int:
     try:
         requested = use_cpu_cores()  # one JAX device per core; before any JAX work
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     too_many = device_count_warning(requested)
     if too_many:
-        common.warn(too_many)
+        warn(too_many)
     if command.output == "none":
         work = command.prepare(args)
         return work(None)
@@ -163,18 +227,18 @@ def _run(command: Command, args, owns_process: bool = False) -> int:
         return _run_to_file(command, args)
     folder = OutputFolder(args.out, command.name, overwrite=args.force, resume=getattr(args, "resume", False))
     folder.check()
+    cache_path = _enable_cache(args.no_cache)
     work = command.prepare(args)
     existed = folder.path.exists()
     folder.claim()
     marker = folder.path / RUN_MARKER
-    cache_path = None
     try:
-        record = {"command": command.name, "argv": sys.argv[1:], "version": version(), "pid": os.getpid(),
-                  "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}  # fmt: skip
+        # cwd: where the relative paths in argv (--model, --scenario) are (rise-jax view reads them)
+        record = {"command": command.name, "argv": sys.argv[1:] if words is None else words, "version": version(),
+                  "pid": os.getpid(), "cwd": os.getcwd(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}  # fmt: skip
         write_json(marker, dict(record, finished=False))  # first: a stopped run still leaves its record
-        for line in common.take_warnings():  # the inputs passed: now the warnings about them
+        for line in take_warnings():  # the inputs passed: now the warnings about them
             print(line, file=sys.stderr)
-        cache_path = enable_compilation_cache(args.no_cache)
         try:
             code = _work(work, folder.path, owns_process)
         except UsageError:
@@ -196,6 +260,16 @@ def _run(command: Command, args, owns_process: bool = False) -> int:
     finally:
         if folder is not None:
             folder.release()
+
+
+def _enable_cache(no_cache: bool):
+    """:func:`enable_compilation_cache`, its lines on stderr held back with the warnings."""
+    lines = io.StringIO()
+    with contextlib.redirect_stderr(lines):
+        path = enable_compilation_cache(no_cache)
+    for line in lines.getvalue().splitlines():
+        hold(line)
+    return path
 
 
 def _work(work, out, in_thread: bool):
@@ -240,10 +314,10 @@ def _run_to_file(command: Command, args) -> int:
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.is_dir() or not os.access(parent, os.W_OK):
         raise UsageError(f"--out {target}: the folder {parent} does not exist or is not writable")
+    path = _enable_cache(args.no_cache)
     work = command.prepare(args)
-    for line in common.take_warnings():
+    for line in take_warnings():
         print(line, file=sys.stderr)
-    path = enable_compilation_cache(args.no_cache)
     code = work(target)
     record_entries(path)
     return code

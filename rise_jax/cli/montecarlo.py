@@ -3,6 +3,13 @@
 Writes summary.json, draws.csv and final_rms_error.png (one histogram panel per
 controller). Every controller sees the same draws (same seed -> same plants). Progress:
 one line per chunk on stderr.
+
+With --keep-worst K, the K worst draws of each controller (failures first, the earliest
+first; then the largest final-window RMS true-CoM error) are run again alone with their
+trajectory recorded: worst/draw_<i>/ (worst/<controller>/draw_<i>/ for several
+controllers) holds trajectory.npz and metrics.json as ``rise-jax simulate`` writes them,
+and worst/worst.json the ranking. ``rise-jax view`` and ``rise_jax.animation.animate``
+replay them.
 """
 
 from __future__ import annotations
@@ -15,8 +22,9 @@ import numpy as np
 
 from rise_jax import metrics as schema
 from rise_jax.cli import common
-from rise_jax.montecarlo import draw_mesh, estimate_seconds, run_montecarlo
+from rise_jax.montecarlo import draw_mesh, estimate_seconds, make_draw_simulator, run_montecarlo, worst_draws
 from rise_jax.montecarlo_report import settings_dict, summarize_result, write_report
+from rise_jax.output_files import write_json, write_npz
 
 MAX_SECONDS_WITHOUT_YES = 86400.0  # a day
 # tolerance flag -> per-draw metric (rise_jax.metrics.SCALAR_METRICS)
@@ -55,6 +63,10 @@ def add_arguments(p) -> None:
     p.add_argument("--confidence", type=common.fraction_open, default=0.95,
                    help="level of the Clopper-Pearson intervals")  # fmt: skip
     p.add_argument("--yes", action="store_true", help="run even when the estimated time is beyond a day")
+    p.add_argument(
+        "--keep-worst", type=common.nonnegative_int, default=0, metavar="K",
+        help="run the K worst draws of each controller again with recording -> worst/draw_<i>/trajectory.npz",
+    )  # fmt: skip
     common.add_output_flags(p)
 
 
@@ -110,6 +122,8 @@ def prepare(args):
             title = f"scenario {args.scenario}, {spec.distribution} {spec.magnitude:g}, {args.draws} draws"
             write_report(out, summary, results, model, settings, spec.randomises_disturbance,
                          tolerance=tolerances.get(schema.TRUE_ERROR), title=title)  # fmt: skip
+        if args.keep_worst:
+            keep_worst(args, out, results, model, nominal, gains, scenario, spec, settings, key)
         for name, block in summary["controllers"].items():
             stats = block["metrics"]
             low, high = block["success_ci"]
@@ -125,6 +139,59 @@ def prepare(args):
         return 0
 
     return work
+
+
+def keep_worst(args, out: Path, results, model, nominal, gains, scenario, spec, settings, key) -> dict:
+    """Run each controller's ``--keep-worst`` worst draws again alone, recorded, into out/worst/.
+
+    Returns worst.json's document: per controller, the ranked draws with their folder,
+    status, failure time and final-window RMS true-CoM error (the batch's and the re-run's).
+    """
+    several = len(results) > 1
+    ranking = {}
+    for result in results:
+        simulate = make_draw_simulator(model, result.controller, nominal, scenario, spec, settings)
+        errors = schema.per_draw(result.metrics, settings)[schema.TRUE_ERROR]
+        rows = []
+        positions = worst_draws(result.metrics, settings, args.keep_worst)
+        common.say(f"{result.controller}: recording the {len(positions)} worst draw(s)…")
+        for rank, pos in enumerate(positions, start=1):
+            index = int(result.indices[pos])
+            rerun = simulate(gains[result.controller], key, index)
+            folder = out / "worst" / (result.controller if several else "") / f"draw_{index}"
+            folder.mkdir(parents=True, exist_ok=True)
+            metrics = schema.rollout_dict(jax.tree.map(np.asarray, rerun.metrics), settings)
+            metrics.update(
+                controller=result.controller, draw=index, rank=rank, seed=args.seed, key=f"fold_in(PRNGKey({args.seed}), {index})",
+                scenario=args.scenario, model=_model_record(args.model),
+            )  # fmt: skip
+            if jax.process_index() == 0:
+                write_json(folder / "metrics.json", metrics)
+                write_npz(folder / "trajectory.npz", {k: np.asarray(v) for k, v in rerun.trajectory._asdict().items()})
+            rows.append({
+                "rank": rank, "draw": index, "folder": str(folder.relative_to(out)), "status": metrics["status"],
+                "failure_time_s": metrics["failure_time_s"], schema.TRUE_ERROR: _finite(errors[pos]),
+                f"rerun_{schema.TRUE_ERROR}": metrics[schema.TRUE_ERROR],
+            })  # fmt: skip
+        ranking[result.controller] = rows
+    doc = {"order": "failures first (earliest failure first), then the largest " + schema.TRUE_ERROR,
+           "controllers": ranking}  # fmt: skip
+    if jax.process_index() == 0:
+        write_json(out / "worst" / "worst.json", doc)
+        for controller, rows in ranking.items():
+            shown = ", ".join(f"draw {r['draw']} ({r['status']})" for r in rows)
+            print(f"{controller}: worst draws recorded: {shown} -> {out / 'worst'}")
+    return doc
+
+
+def _model_record(model) -> str:
+    """The model as a run records it: "paper", or the file's absolute path."""
+    return "paper" if model is None else str(Path(model).resolve())
+
+
+def _finite(x) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None
 
 
 def _mesh(chunk: int):

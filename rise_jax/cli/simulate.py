@@ -8,6 +8,8 @@ the controller always uses the nominal parameters.
 
 from __future__ import annotations
 
+import contextlib
+import threading
 import time
 from pathlib import Path, PurePath
 
@@ -70,6 +72,18 @@ def _animation_target(args, duration: float) -> str | None:
     return args.animate
 
 
+def _import_matplotlib() -> None:
+    """Import what the figures use (matplotlib's Figure and Agg canvas, most of a second).
+
+    Run in a thread while the rollout computes: XLA leaves the interpreter free, so on a
+    second core the import costs the command no time. A failed import is left for the
+    figures to report.
+    """
+    with contextlib.suppress(Exception):
+        import matplotlib.backends.backend_agg
+        import matplotlib.figure  # noqa: F401
+
+
 def _write_animation(args, target: str, out: Path, result, model, nominal, rotors, metrics) -> None:
     common.say("drawing the animation…" if args.frame is None else "drawing the frame…")
     start = time.perf_counter()
@@ -106,6 +120,8 @@ def prepare(args):
         key = jax.random.PRNGKey(args.seed)
         compiled = run.lower(true_params, nominal, gains, scenario, key).compile()
         compile_s = time.perf_counter() - start
+        preload = threading.Thread(target=_import_matplotlib, name="rise-jax-import-matplotlib", daemon=True)
+        preload.start()
         start = time.perf_counter()
         result = jax.block_until_ready(compiled(true_params, nominal, gains, scenario, key))
         wall = time.perf_counter() - start
@@ -113,14 +129,7 @@ def prepare(args):
         metrics.update(controller=args.controller, scale=args.scale, compile_time_s=compile_s, wall_time_s=wall)
         write_json(out / "metrics.json", metrics)
         write_npz(out / "trajectory.npz", {k: np.asarray(v) for k, v in result.trajectory._asdict().items()})
-        plot_tracking_errors({args.controller: result.trajectory}, out / "errors.png",
-                             title=f"{args.controller}, scenario {args.scenario}")  # fmt: skip
-        plot_tool_path({args.controller: result.trajectory}, out / "tool.png",
-                       title=f"{args.controller}, scenario {args.scenario}: tool point")  # fmt: skip
         rotors = settings.realism.rotor_set(model)
-        if rotors is not None:
-            plot_rotors(result.trajectory, rotors, out / "rotors.png",
-                        title=f"{args.controller}, scenario {args.scenario}, realism {settings.realism.name}: rotors")  # fmt: skip
         window = min(settings.final_window, settings.duration)
         if metrics["status"] != "ok":
             print(f"simulation failed: {metrics['status']} at control step {metrics['failure_step']} "
@@ -132,13 +141,23 @@ def prepare(args):
             f"{args.controller}: status {metrics['status']}; RMS error over the final {window:g} s: "
             f"estimated CoM (controllable) {shown('final_rms_com_estimate_error_m')}, "
             f"true CoM {shown('final_rms_position_error_m')}, tool {shown('final_rms_ee_error_m')}; "
-            f"compile {compile_s:.1f} s, run {wall:.2f} s -> {out}"
+            f"compile {compile_s:.1f} s, run {wall:.2f} s -> {out}",
+            flush=rotors is None,  # seen before the figures are drawn
         )
         if rotors is not None:
             print(f"rotors: {metrics['rotor_limit_time_s']:.3f} s at a limit, peak setpoint "
                   f"{metrics['peak_rotor_command_N']:.2f} N of {float(max(rotors.thrust_max)):.2f} N, largest "
                   f"undelivered thrust {metrics['max_undelivered_thrust_N']:.3g} N, torque "
-                  f"{metrics['max_undelivered_torque_Nm']:.3g} N m")  # fmt: skip
+                  f"{metrics['max_undelivered_torque_Nm']:.3g} N m", flush=True)  # fmt: skip
+        # The figures come after the printed results: drawing them is the slowest step left.
+        preload.join()
+        plot_tracking_errors({args.controller: result.trajectory}, out / "errors.png",
+                             title=f"{args.controller}, scenario {args.scenario}")  # fmt: skip
+        plot_tool_path({args.controller: result.trajectory}, out / "tool.png",
+                       title=f"{args.controller}, scenario {args.scenario}: tool point")  # fmt: skip
+        if rotors is not None:
+            plot_rotors(result.trajectory, rotors, out / "rotors.png",
+                        title=f"{args.controller}, scenario {args.scenario}, realism {settings.realism.name}: rotors")  # fmt: skip
         if target is not None:
             _write_animation(args, target, out, result, model, nominal, rotors, metrics)
         return 0

@@ -155,6 +155,7 @@ def test_draw_cost_adds_margins_and_lost_horizon():
         integrated_squared_error=jnp.zeros(9 + n).at[0].set(9.0).at[3].set(7.0).at[6].set(0.3),  # true CoM, base, roll
         integrated_squared_com_estimate_error=jnp.zeros(3).at[0].set(0.5),
         integrated_squared_effort=jnp.zeros(4 + n),
+        integrated_squared_ee_error=jnp.asarray([0.01, 0.02, 0.0]),
         safety_violation=jnp.asarray([0.0, 0.25, 0.0]),
         completed_fraction=jnp.asarray(0.75),
     )
@@ -163,6 +164,8 @@ def test_draw_cost_adds_margins_and_lost_horizon():
     assert float(draw_cost(metrics, config, n)) == pytest.approx(0.5 + rest)  # the estimated CoM by default
     true = LossConfig(margin_weight=2.0, failure_cost=4.0, attitude_weight=1.0, position_error="true")
     assert float(draw_cost(metrics, true, n)) == pytest.approx(9.0 + rest)
+    tool = LossConfig(margin_weight=2.0, failure_cost=4.0, attitude_weight=1.0, tool_weight=10.0)
+    assert float(draw_cost(metrics, tool, n)) == pytest.approx(0.5 + rest + 10.0 * 0.03)  # the tool point's term
 
 
 @pytest.mark.slow

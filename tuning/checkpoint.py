@@ -89,7 +89,23 @@ def run_fingerprint(problem, config, param) -> dict:
         **{k: v for k, v in _flatten("settings", dataclasses.asdict(problem.settings)).items()
            if k.removeprefix("settings.") not in _NOT_FINGERPRINTED},
     }  # fmt: skip
+    for key, owner in _FINGERPRINTED_WHEN_SET.items():
+        source = config if owner == "config" else problem.loss
+        name = key.removeprefix("loss.")
+        default = next(f.default for f in dataclasses.fields(source) if f.name == name)
+        if doc[key] == default:
+            del doc[key]
     return json.loads(json.dumps(encode_numbers(doc)))  # the form it has after a round trip through the file
+
+
+# Options whose default runs exactly as a run without the option: fingerprinted only when
+# set, so a checkpoint that does not name them resumes under their defaults.
+_FINGERPRINTED_WHEN_SET = {
+    "selection_stream": "config",
+    "count_evaluations": "config",
+    "cma_restarts": "config",
+    "loss.tool_weight": "loss",
+}
 
 
 class RunFiles:

@@ -312,9 +312,10 @@ def _run_adam(run: _Run, state):
             "rollouts": tuner.rollouts, "z": np.asarray(z)}  # fmt: skip
 
 
-def _cma_strategy(mean, sigma: float, covariance, config: TuneConfig, rng: np.random.Generator):
+def _cma_strategy(mean, sigma: float, covariance, config: TuneConfig, rng: np.random.Generator, popsize=None):
     """A CMA-ES (the ``cma`` package) around ``mean`` with step ``sigma`` and covariance C
-    (None: the identity), drawing its samples from ``rng`` (whose state a checkpoint keeps).
+    (None: the identity), drawing its samples from ``rng`` (whose state a checkpoint keeps);
+    ``popsize`` candidates per generation (None: ``config.popsize``).
 
     A resumed run rebuilds the strategy from the stored mean, step size and covariance;
     its evolution paths and internal counters start again from zero, so CMA-ES resumes
@@ -322,12 +323,23 @@ def _cma_strategy(mean, sigma: float, covariance, config: TuneConfig, rng: np.ra
     and random search are).
     """
     # seed NaN: cma leaves numpy's global RNG alone (it seeds that one only, for its default randn).
-    opts = {"popsize": config.popsize, "verbose": -9, "seed": math.nan, "randn": lambda *shape: rng.standard_normal(shape)}
+    opts = {"popsize": popsize or config.popsize, "verbose": -9, "seed": math.nan, "randn": lambda *shape: rng.standard_normal(shape)}
     es = cma.CMAEvolutionStrategy(np.asarray(mean, dtype=np.float64), float(sigma), opts)
     if covariance is not None:
         es.sm.C = np.array(covariance, dtype=np.float64)
         es.sm.update_now(-1)  # re-decompose C (the sampler draws from its eigenbasis)
     return es
+
+
+# CMA-ES with ``cma_restarts``: a restart when cma's own stopping rules fire or when the best
+# gains (by held-out cost) have not improved for this many generations since the (re)start.
+CMA_STALL_GENERATIONS = 3
+CMA_POPSIZE_FACTOR = 2  # IPOP: each restart doubles the population
+
+
+def cma_default_popsize(dimension: int) -> int:
+    """CMA-ES's default population for ``dimension`` free entries: 4 + floor(3 ln n)."""
+    return 4 + int(3 * math.log(dimension))
 
 
 TPE_RANGE = 3.0  # TPE's search box: z0 +- 3 per entry (each gain within a factor e^3 ~ 20 of its start)
@@ -357,10 +369,17 @@ def _tpe_study(z0: np.ndarray, config: TuneConfig, previous_z=(), previous_costs
 def _run_derivative_free(run: _Run, state):
     """CMA-ES, optuna's TPE or random search at the same rollout budget as Adam, on the
     training cost with the exact sign (the smooth sign's width plays no part: history's
-    eps is NaN). Each generation's candidates are scored on the same training draws."""
+    eps is NaN). Each generation's candidates are scored on the same training draws
+    (generation g on iteration g's draws).
+
+    CMA-ES with ``config.cma_restarts``: when it stalls (cma's stopping rules, or no better
+    held-out cost for CMA_STALL_GENERATIONS generations) it restarts from the best gains
+    with step ``sigma0`` and CMA_POPSIZE_FACTOR x the population (IPOP, Auger & Hansen
+    2005), as long as a generation still fits the ``iterations x draws`` training budget."""
     tuner = run.tuner
     config, param = tuner.config, tuner.param
     generations = (config.iterations * config.draws) // (config.draws * config.popsize)
+    popsize, restarts, restarted_at, spent = config.popsize, 0, 0, 0  # spent: training rollouts
     z0 = np.asarray(param.initial_z, dtype=np.float64)
     if state is None:
         best = run.initial_best(z0)
@@ -380,8 +399,11 @@ def _run_derivative_free(run: _Run, state):
             if cmaes:
                 mean, sigma = run.array(arrays, "cma_mean", (param.size,)), float(doc["cma_sigma"])
                 covariance = run.array(arrays, "cma_C", (param.size, param.size))
+                popsize, restarts = int(doc.get("cma_popsize", popsize)), int(doc.get("cma_restarts", 0))
+                restarted_at = int(doc.get("cma_restarted_at", 0))
             else:
                 incumbent = {"cost": float(doc["incumbent_cost"]), "z": run.array(arrays, "incumbent_z", (param.size,))}
+            spent = int(doc.get("training_rollouts", generation * config.popsize * config.draws))
             if tpe:
                 told_z = run.array(arrays, "tpe_z", (int(doc["tpe_trials"]), param.size))
                 told_cost = run.array(arrays, "tpe_cost", (int(doc["tpe_trials"]),))
@@ -389,9 +411,17 @@ def _run_derivative_free(run: _Run, state):
             raise
         except (KeyError, TypeError, ValueError) as exc:
             raise run.files.unreadable(f"bad entry: {exc}") from None
-    es = _cma_strategy(mean, sigma, covariance, config, rng) if cmaes else None
+    es = _cma_strategy(mean, sigma, covariance, config, rng, popsize) if cmaes else None
     study, space = _tpe_study(z0, config, told_z, told_cost) if tpe else (None, None)
-    while generation < generations:
+    budget = config.iterations * config.draws
+    while spent + popsize * config.draws <= budget:
+        if cmaes and restarts < config.cma_restarts and generation > restarted_at:
+            stalled = generation - max(best["iteration"] + 1, restarted_at) >= CMA_STALL_GENERATIONS
+            if (es.stop() or stalled) and spent + CMA_POPSIZE_FACTOR * popsize * config.draws <= budget:
+                popsize, restarts, restarted_at = CMA_POPSIZE_FACTOR * popsize, restarts + 1, generation
+                run.log(f"CMA-ES restart {restarts}: population {popsize}, from the best gains "
+                        f"(generation {best['iteration'] + 1}), step {config.sigma0:g}")  # fmt: skip
+                es = _cma_strategy(np.asarray(best["z"], dtype=np.float64), config.sigma0, None, config, rng, popsize)
         run.begin("training cost")
         if cmaes:
             candidates = es.ask()
@@ -401,6 +431,7 @@ def _run_derivative_free(run: _Run, state):
         else:
             candidates = [z0 + config.random_scale * rng.standard_normal(z0.shape) for _ in range(config.popsize)]
         costs = [tuner.train_cost(param.to_gains(jnp.asarray(c)), generation) for c in candidates]
+        spent += len(candidates) * config.draws
         if cmaes:
             es.tell(candidates, costs)
             centre = np.asarray(es.result.xfavorite)
@@ -414,18 +445,21 @@ def _run_derivative_free(run: _Run, state):
                 incumbent = {"cost": costs[i], "z": np.asarray(candidates[i])}
             centre = incumbent["z"]
         held = math.nan
-        if (generation + 1) % max(1, config.eval_every // config.popsize) == 0 or generation == generations - 1:
+        last = spent + popsize * config.draws > budget
+        if (generation + 1) % max(1, config.eval_every // popsize) == 0 or last:
             held, best = run.improve(best, centre, generation)
         if cmaes:
             doc, arrays = {"cma_sigma": float(es.sigma)}, {"cma_mean": es.mean, "cma_C": es.sm.C}
+            doc.update(cma_popsize=popsize, cma_restarts=restarts, cma_restarted_at=restarted_at)
         else:
             doc, arrays = {"incumbent_cost": incumbent["cost"]}, {"incumbent_z": incumbent["z"]}
             if tpe:
                 doc["tpe_trials"] = len(told_cost)
                 arrays.update(tpe_z=told_z, tpe_cost=told_cost)
-        doc["rng"] = rng.bit_generator.state
-        run.end(generation, generations, history, float(np.min(costs)), held, best, math.nan, doc, arrays)
+        doc["rng"], doc["training_rollouts"] = rng.bit_generator.state, spent
+        total = generation + 1 + (budget - spent) // (popsize * config.draws) if restarts else generations
+        run.end(generation, total, history, float(np.min(costs)), held, best, math.nan, doc, arrays)
         generation += 1
     centre = np.asarray(es.mean) if cmaes else incumbent["z"]
     return {"best_gains": param.to_gains(jnp.asarray(best["z"])), "best": best, "history": history,
-            "rollouts": tuner.rollouts, "z": centre}  # fmt: skip
+            "rollouts": tuner.rollouts, "z": centre, "restarts": restarts, "popsize": popsize}  # fmt: skip

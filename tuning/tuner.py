@@ -37,6 +37,9 @@ from tuning.loss import (
 from tuning.parametrize import GainParametrization
 
 HELD_OUT_STREAM = 1_000_003  # fold_in offset: held-out draws never overlap training draws
+# A stream for the run's own selection (best gains, Adam's returns) when the held-out
+# stream is kept for scoring only (TuneConfig.selection_stream; experiments/fair_tuning.py).
+SELECTION_STREAM = 3_000_003
 METHODS = ("adam", "cmaes", "tpe", "random")
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -61,6 +64,11 @@ class TuneConfig:
     popsize: int = 8  # CMA-ES / random-search population
     sigma0: float = 0.3  # CMA-ES initial step (log-gain units)
     random_scale: float = 1.0  # random search: z = z0 + random_scale * N(0, 1)
+    # The stream of the draws the run's held-out evaluations use (best gains, Adam's returns to
+    # the best): None is HELD_OUT_STREAM; another (e.g. SELECTION_STREAM) leaves that one to score.
+    selection_stream: int | None = None
+    count_evaluations: bool = False  # the run's held-out evaluations count in ``Tuner.rollouts``
+    cma_restarts: int = 0  # CMA-ES: at most this many IPOP restarts when it stalls (tuning/optimize.py)
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -73,8 +81,14 @@ class TuneConfig:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         if not _is_int(self.seed) or self.seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
-        if not isinstance(self.fresh_draws, bool):
-            raise ValueError(f"fresh_draws must be True or False, got {self.fresh_draws!r}")
+        for name in ("fresh_draws", "count_evaluations"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        if not _is_int(self.cma_restarts) or self.cma_restarts < 0:
+            raise ValueError(f"cma_restarts must be an integer >= 0, got {self.cma_restarts!r}")
+        selection = self.selection_stream
+        if selection is not None and (not _is_int(selection) or selection <= HELD_OUT_STREAM):
+            raise ValueError(f"selection_stream must be None or an integer > {HELD_OUT_STREAM}, got {selection!r}")
         for name in ("lr", "eps", "sigma0", "random_scale", "clip_norm") + (("eps_final",) if self.eps_final is not None else ()):
             value = getattr(self, name)
             if not _is_real(value) or not 0 < value < math.inf:
@@ -170,18 +184,20 @@ class Tuner:
         self.rollouts = 0
 
     def _set_streams(self):
-        self.heldout = self._draws(HELD_OUT_STREAM, self.config.heldout_draws)
+        stream = HELD_OUT_STREAM if self.config.selection_stream is None else self.config.selection_stream
+        self.heldout = self._draws(stream, self.config.heldout_draws)
 
     def with_config(self, **changes) -> "Tuner":
         """A tuner for ``replace(config, **changes)`` sharing this one's compiled functions.
 
-        Changing ``seed`` or ``heldout_draws`` re-draws the held-out set (jit recompiles
-        only for a new batch size). The rollout counter starts at 0.
+        Changing ``seed``, ``heldout_draws`` or ``selection_stream`` re-draws the held-out set
+        (jit recompiles only for a new batch size). The rollout counter starts at 0.
         """
         other = object.__new__(Tuner)
         other.__dict__.update(self.__dict__)
         other.config = replace(self.config, **changes)
-        if other.config.seed != self.config.seed or other.config.heldout_draws != self.config.heldout_draws:
+        streams = ("seed", "heldout_draws", "selection_stream")
+        if any(getattr(other.config, name) != getattr(self.config, name) for name in streams):
             other._set_streams()
         other.rollouts = 0
         return other
@@ -284,10 +300,13 @@ class Tuner:
         return cost
 
     def evaluate_heldout(self, gains) -> dict:
-        """Held-out report with the exact sign (not counted in the tuning budget): the
-        problem's scenario, or with a family, held-out trajectories of the family."""
+        """Held-out report with the exact sign: the problem's scenario, or with a family,
+        held-out trajectories of the family. The draws are ``config.selection_stream``'s
+        when it is set; counted in the tuning budget only with ``config.count_evaluations``."""
         draws, keys, scenario = self.heldout
         p = self.problem
+        if self.config.count_evaluations:
+            self.rollouts += self.config.heldout_draws
         costs, m = self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys)
         report = heldout_report(np.asarray(costs), m, p.settings)
         factors = np.asarray(self.heldout_rate_fn(draws.params, p.nominal, self.place(gains),

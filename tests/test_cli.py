@@ -184,13 +184,15 @@ def test_read_only_out_exits_2(tmp_path, capsys):
 
 
 def test_previous_run_is_not_overwritten_without_force(tmp_path, capsys):
+    """The second run differs in its plant (--scale, a traced argument), not its duration,
+    so all three share the 0.02 s program of the tests around them."""
     out = tmp_path / "run"
     assert _run(["simulate", "--duration", "0.02", "--out", str(out)], capsys)[0] == 0
     before = (out / "metrics.json").read_bytes()
-    code, _, err = _run(["simulate", "--duration", "0.03", "--out", str(out)], capsys)
+    code, _, err = _run(["simulate", "--duration", "0.02", "--scale", "0.1", "--out", str(out)], capsys)
     assert code == 2 and "--force" in _one_error_line(err)
     assert (out / "metrics.json").read_bytes() == before
-    assert _run(["simulate", "--duration", "0.03", "--out", str(out), "--force"], capsys)[0] == 0
+    assert _run(["simulate", "--duration", "0.02", "--scale", "0.1", "--out", str(out), "--force"], capsys)[0] == 0
     assert (out / "metrics.json").read_bytes() != before
 
 

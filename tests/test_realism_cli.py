@@ -31,7 +31,8 @@ def test_simulate_under_lab_writes_rotor_metrics_and_plot(tmp_path, capsys):
 
 def test_simulate_ideal_writes_no_rotor_outputs(tmp_path, capsys):
     out = tmp_path / "sim"
-    code, _, err = run_cli(main, ["simulate", "--duration", "0.2", "--out", str(out)], capsys)
+    # 0.02 s: the ideal program that tests/test_cli.py compiles too
+    code, _, err = run_cli(main, ["simulate", "--duration", "0.02", "--out", str(out)], capsys)
     assert code == 0, err
     metrics = json.loads((out / "metrics.json").read_text())
     assert "realism" not in metrics and "rotor_limit_time_s" not in metrics

@@ -128,7 +128,8 @@ def _cli(argv):
 
 def test_cli_writes_check_json_and_plot(tmp_path, capsys):
     out = tmp_path / "check"
-    code = _cli(["--scenario", "2", "--duration", "0.04", "--time-step", "0.01", "--draws", "1", "--out", str(out)])
+    # 8 draws, 0.04 s: the programs of the test below (the rate and loop checks are vmapped over draws)
+    code = _cli(["--scenario", "2", "--duration", "0.04", "--time-step", "0.01", "--draws", "8", "--out", str(out)])
     assert code == 0
     doc = json.loads((out / "check.json").read_text())
     assert [c["channel"] for c in doc["channels"]] == ["x", "y", "z", "roll", "pitch", "yaw", "joint1", "joint2"]
@@ -136,7 +137,7 @@ def test_cli_writes_check_json_and_plot(tmp_path, capsys):
     assert x["lambda3"] == 0.1 and x["required_lambda3"] > x["lambda3"] and not x["lemma2"]
     assert math.isclose(x["margin"], x["lambda3"] - x["required_lambda3"])
     assert "u:x" in doc["failed"] and (out / "nd.png").stat().st_size > 0
-    # Table I keeps every coordinate's control-rate factor inside the limit on the paper arm.
+    # Table I keeps every coordinate's control-rate factor inside the limit on the paper arm's draws.
     rate = doc["control_rate"]
     assert list(rate["max_factor_over_draws"]) == ["x", "y", "z", "roll", "pitch", "yaw", "joint1", "joint2"]
     assert rate["above_limit"] == [] and 0 < rate["max_factor_over_draws"]["joint2"] < 1
@@ -148,7 +149,8 @@ def test_cli_flags_gains_that_chatter_at_the_control_rate(tmp_path, capsys):
     """The hand-tuned file's last-joint K_f gives c > 2 on the nominal plant's light draws."""
     out = tmp_path / "check"
     hand = Path(__file__).resolve().parents[1] / "rise_jax" / "data" / "gains" / "rise_hand_tuned.json"
-    argv = ["--gains", str(hand), "--duration", "0.02", "--draws", "8", "--out", str(out)]
+    # 0.04 s at the default 0.01 s grid: the 5-time N_d program of the tests above
+    argv = ["--gains", str(hand), "--duration", "0.04", "--draws", "8", "--out", str(out)]
     assert _cli(argv) == 0
     rate = json.loads((out / "check.json").read_text())["control_rate"]
     assert rate["above_limit"] == ["joint2"] and rate["max_factor_over_draws"]["joint2"] > 2

@@ -227,15 +227,10 @@ def solve_ik(
             ``tolerance`` (the first such time is named) or a derivative is not finite
             (a singular configuration).
     """
-    n = model.n_joints
-    if n == 0:
-        raise ValueError("inverse kinematics needs an arm with at least one joint")
+    theta0 = _start_angles(model, theta0)
     times = np.asarray(times, np.float64)
     if times.ndim != 1 or times.size < 2 or np.any(np.diff(times) <= 0):
         raise ValueError("the IK times must be a 1-D strictly increasing array of at least 2 times")
-    theta0 = np.zeros(n) if theta0 is None else np.asarray(theta0, np.float64)
-    if theta0.shape != (n,):
-        raise ValueError(f"theta0 must have {n} entries (one per joint), got shape {theta0.shape}")
     nominal = nominal.astype(jnp.float64)
     padded = _padded_times(times)
     derivs, residual = jax.device_get(
@@ -271,6 +266,17 @@ def solve_ik(
     return IKSolution(t=times, derivatives=derivs, residual=residual)
 
 
+def _start_angles(model, theta0) -> np.ndarray:
+    """theta0 (n,) rad as float64 (zeros when None), for an arm with joints."""
+    n = model.n_joints
+    if n == 0:
+        raise ValueError("inverse kinematics needs an arm with at least one joint")
+    theta0 = np.zeros(n) if theta0 is None else np.asarray(theta0, np.float64)
+    if theta0.shape != (n,):
+        raise ValueError(f"theta0 must have {n} entries (one per joint), got shape {theta0.shape}")
+    return theta0
+
+
 def _padded_times(times: np.ndarray) -> np.ndarray:
     """times padded to a power of two (at least 32) by repeating the last time, so that
     grids of similar length share one compiled program."""
@@ -298,13 +304,8 @@ def solve_ik_batch(
     (D, N)) as numpy, WITHOUT raising: the caller decides what to do with a draw whose
     residual exceeds its tolerance or whose derivatives are not finite.
     """
-    n = model.n_joints
-    if n == 0:
-        raise ValueError("inverse kinematics needs an arm with at least one joint")
+    theta0 = _start_angles(model, theta0)
     times = np.asarray(times, np.float64)
-    theta0 = np.zeros(n) if theta0 is None else np.asarray(theta0, np.float64)
-    if theta0.shape != (n,):
-        raise ValueError(f"theta0 must have {n} entries (one per joint), got shape {theta0.shape}")
     derivs, residual = jax.device_get(
         _solve_batch(
             model,

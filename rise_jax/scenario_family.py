@@ -37,6 +37,7 @@ from rise_jax.splines import Spline
 from rise_jax.textfiles import finite_number as _number
 from rise_jax.textfiles import read_toml
 from rise_jax.tool_family import Rejections, ToolFamily, parse_tool_family, path_breaks, path_end, sample_tool_paths
+from rise_jax.tool_family import parse_range as _range
 
 _TOP_KEYS = ("duration", "reference", "disturbance", "end_effector")
 _CHANNEL_KEYS = ("offset", "terms", "max_speed", "max_acceleration")
@@ -98,18 +99,6 @@ def parse_family(doc: dict, n_joints: int, source: str = "<family>") -> Scenario
         if duration is None:
             fail("top level", "duration", "a family with [end_effector.circle] needs a duration (s)")
     return ScenarioFamily(groups["reference"], groups["disturbance"], duration, source, tool)
-
-
-def _range(value, where, field, fail) -> tuple[float, float]:
-    if isinstance(value, list):
-        if len(value) != 2:
-            fail(where, field, f"a range is [low, high], got {value!r}")
-        low, high = (_number(v, lambda m: fail(where, field, m)) for v in value)
-        if low > high:
-            fail(where, field, f"range [{low:g}, {high:g}] has low > high")
-        return low, high
-    x = _number(value, lambda m: fail(where, field, m))
-    return x, x
 
 
 def _parse_group(table, group, names, fail) -> SinusoidRanges:

@@ -97,7 +97,8 @@ class Rejections(NamedTuple):
                 f"({self.out_of_reach} out of reach, {self.singular} singular)")  # fmt: skip
 
 
-def _range(value, where, field, fail) -> tuple[float, float]:
+def parse_range(value, where, field, fail) -> tuple[float, float]:
+    """A family number: ``[low, high]`` or one value (a point range); ``fail`` raises."""
     if isinstance(value, list):
         if len(value) != 2:
             fail(where, field, f"a range is [low, high], got {value!r}")
@@ -112,7 +113,7 @@ def _range(value, where, field, fail) -> tuple[float, float]:
 def _point(value, where, field, fail) -> tuple[np.ndarray, np.ndarray]:
     if not isinstance(value, list) or len(value) != 3:
         fail(where, field, f"a point is [x, y, z] (m), each a number or [low, high]; got {value!r}")
-    bounds = [_range(v, where, f"{field}[{i}]", fail) for i, v in enumerate(value)]
+    bounds = [parse_range(v, where, f"{field}[{i}]", fail) for i, v in enumerate(value)]
     return np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
 
 
@@ -187,7 +188,7 @@ def _parse_waypoints(table, points, interpolation, fail) -> WaypointRanges:
     missing = [a for a in _AXES if a not in table]
     if missing:
         fail(where, missing[0], "missing; give 'at' (named points) or all of 'x', 'y', 'z'")
-    bounds = np.array([[_range(v, where, f"{a}[{k + 1}]", fail) for k, v in enumerate(listed(a))] for a in _AXES])
+    bounds = np.array([[parse_range(v, where, f"{a}[{k + 1}]", fail) for k, v in enumerate(listed(a))] for a in _AXES])
     # (3, W, 2) -> one random point per waypoint
     return WaypointRanges(t, bounds[:, :, 0].T, bounds[:, :, 1].T, np.arange(count), offset, interpolation)
 
@@ -203,16 +204,16 @@ def _parse_circle(table, fail) -> CircleRanges:
         if key not in table:
             fail(where, key, "missing")
     low, high = _point(table["centre"], where, "centre", fail)
-    radius = _range(table["radius"], where, "radius", fail)
+    radius = parse_range(table["radius"], where, "radius", fail)
     if radius[0] < 0:
         fail(where, "radius", f"must be >= 0 (m), got {radius[0]:g}")
     if ("omega" in table) == ("frequency_hz" in table):
         fail(where, "omega", "give exactly one of 'omega' (rad/s) or 'frequency_hz' (Hz)")
     field = "omega" if "omega" in table else "frequency_hz"
-    omega = _range(table[field], where, field, fail)
+    omega = parse_range(table[field], where, field, fail)
     if field == "frequency_hz":
         omega = (2 * np.pi * omega[0], 2 * np.pi * omega[1])
-    phase = _range(table.get("phase", 0.0), where, "phase", fail)
+    phase = parse_range(table.get("phase", 0.0), where, "phase", fail)
     normal = table.get("normal", "z")
     if normal not in tuple(_AXES):
         fail(where, "normal", f"must be 'x', 'y' or 'z', got {normal!r}")

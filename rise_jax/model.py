@@ -24,7 +24,7 @@ from rise_jax.dynamics import zero_pose_mass_diagonal
 from rise_jax.field_bounds import ANGLE as _ANGLE
 from rise_jax.field_bounds import AXIS as _AXIS
 from rise_jax.field_bounds import LENGTH as _LENGTH
-from rise_jax.field_bounds import MAX_GRAVITY
+from rise_jax.field_bounds import MAX_GRAVITY, MAX_INERTIA, MAX_MASS
 from rise_jax.inertia import check_inertia
 from rise_jax.loop.rotors import parse_rotors
 from rise_jax.textfiles import finite_number as _number
@@ -117,10 +117,7 @@ DEFAULT_THRUST_MAX_HOVER_RATIO = 2.0
 DEFAULT_TORQUE_MAX = (4.0, 4.0, 1.0)
 DEFAULT_JOINT_TORQUE_MAX = 5.0
 _BASE_KEYS = {"mass", "inertia"}
-# Sanity bounds far beyond any aerial vehicle: they keep mass-matrix arithmetic finite and
-# turn a typo (1e300) into a message about the value rather than a singular matrix.
-MAX_MASS = 1e6  # kg
-MAX_INERTIA = 1e6  # kg m^2
+# MAX_MASS, MAX_INERTIA (rise_jax.field_bounds): sanity bounds far beyond any aerial vehicle.
 # Bounds on the raw geometry, checked field by field before anything is derived from it, so
 # a typo is reported on the field that holds it (not on a mass matrix built from it).
 _JOINT_KEYS = {"origin_xyz", "origin_rpy", "axis", "mass", "com", "inertia"}
@@ -231,8 +228,10 @@ def _limits(table, n, hover_thrust, fail):
     if not isinstance(joint, list) or len(joint) != n:
         fail("joint_torque_max", f"must be a number or a list of {n} numbers, got {joint!r}")
     joint = np.array([_number(v, lambda m: fail("joint_torque_max", m)) for v in joint], dtype=np.float64)
-    if np.any(torque <= 0) or np.any(joint <= 0):
-        fail("torque_max", "torque limits must be positive")
+    if np.any(torque <= 0):
+        fail("torque_max", f"torque limits must be positive, got {torque.tolist()}")
+    if np.any(joint <= 0):
+        fail("joint_torque_max", f"torque limits must be positive, got {joint.tolist()}")
     upper = np.concatenate([[t_max], torque, joint])
     lower = np.concatenate([[t_min], -torque, -joint])
     return lower, upper

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rise_jax.field_bounds import MAX_FREQUENCY_HZ
 from rise_jax.references import PAPER_OMEGA, Scenario, Sinusoids, disturbance_channel_names, reference_channel_names
 from rise_jax.inverse_kinematics import DEFAULT_STEP, DEFAULT_TOLERANCE, ik_grid, joint_reference, solve_ik_batch
 from rise_jax.splines import Spline
@@ -161,6 +162,9 @@ def _parse_term(term, where, fail):
     if omega[0] < 0:
         fail(where, field, f"must be >= 0, got {omega[0]:g}")
     if field == "frequency_hz":
+        if omega[1] > MAX_FREQUENCY_HZ:
+            fail(where, field, f"must be at most {MAX_FREQUENCY_HZ:.4g} Hz (so that omega = 2 pi frequency_hz is "
+                 f"finite), got {omega[1]:g}")  # fmt: skip
         omega = (TWO_PI * omega[0], TWO_PI * omega[1])
     phase = _range(term.get("phase", 0.0), where, "phase", fail)
     return amplitude, omega, phase

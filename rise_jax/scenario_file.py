@@ -110,9 +110,11 @@ nominal CoM at the reference) on a grid over [0, ``duration``] (the last waypoin
 when the file gives no duration), and hold their end values after it. A point out of
 reach is a ``ValueError`` naming the first time it fails.
 
-All numbers must be finite. Any problem raises one ``ValueError`` whose message names
-the file, the channel and the field (and the entry, or the CSV file and line), and says
-how to fix it.
+All numbers must be finite; waypoint and CSV samples (times and values) at most 1e9 in
+size (``MAX_SAMPLE``), which keeps the spline through them finite, and ``frequency_hz``
+at most 2.86e307 Hz, so that omega = 2 pi frequency_hz is finite. Any problem raises one
+``ValueError`` whose message names the file, the channel and the field (and the entry, or
+the CSV file and line), and says how to fix it.
 
 Shipped scenarios (``rise_jax/data/scenarios``, see :func:`shipped_scenario`):
 ``paper_circle.toml`` (section V's scenario 2, identical to ``paper_scenario(2)`` for the
@@ -130,6 +132,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rise_jax.field_bounds import MAX_FREQUENCY_HZ
 from rise_jax.inverse_kinematics import end_effector_reference
 from rise_jax.references import (
     Reference,
@@ -158,6 +161,9 @@ _FIT_KEYS = ("resample", "tolerance")  # with a data channel: a least-squares fi
 _WAYPOINT_KEYS = ("t", "value")
 _CSV_COLUMNS = ("t", "value")  # header of a channel's CSV file
 _TERM_KEYS = ("amplitude", "omega", "frequency_hz", "phase")
+# Waypoint and CSV samples (times in s, values in channel units) are at most this in size:
+# far beyond any vehicle, and small enough that the spline through them stays finite.
+MAX_SAMPLE = 1e9
 
 
 def shipped_scenario(name: str) -> Path:
@@ -399,6 +405,9 @@ def _parse_waypoints(spec, where, fail) -> tuple[list[float], list[float]]:
         columns[key] = [
             _number(v, lambda m, k=k: fail(where, field, f"entry {k}: {m}")) for k, v in enumerate(values, start=1)
         ]
+        for k, v in enumerate(columns[key], start=1):
+            if abs(v) > MAX_SAMPLE:
+                fail(where, field, f"entry {k}: must be at most {MAX_SAMPLE:g} in size, got {v:g}")
     t, value = columns["t"], columns["value"]
     if len(value) != len(t):
         fail(where, "waypoints.value", f"has {len(value)} entries but 't' has {len(t)}; give one value per time")
@@ -536,6 +545,8 @@ def _csv_number(cell: str, at: str, where, fail) -> float:
         fail(where, "csv", f"{at} must be a number, got {cell!r}")
     if not math.isfinite(x):
         fail(where, "csv", f"{at} must be finite, got {cell!r}")
+    if abs(x) > MAX_SAMPLE:
+        fail(where, "csv", f"{at} must be at most {MAX_SAMPLE:g} in size, got {cell!r}")
     return x
 
 
@@ -562,6 +573,9 @@ def _parse_term(term, where, fail) -> tuple[float, float, float]:
     value = _number(term[field], lambda m: fail(where, field, m))
     if value < 0:
         fail(where, field, f"must be >= 0, got {value:g}; flip the sign of the amplitude (or the phase) instead")
+    if not has_omega and value > MAX_FREQUENCY_HZ:
+        fail(where, field, f"must be at most {MAX_FREQUENCY_HZ:.4g} Hz (so that omega = 2 pi frequency_hz is finite), "
+             f"got {value:g}")  # fmt: skip
     omega = value if has_omega else 2.0 * math.pi * value
     phase = _number(term.get("phase", 0.0), lambda m: fail(where, "phase", m))
     return amplitude, omega, phase

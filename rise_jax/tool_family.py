@@ -50,6 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rise_jax.field_bounds import MAX_FREQUENCY_HZ
 from rise_jax.references import Sinusoids
 from rise_jax.splines import interpolating_spline
 from rise_jax.textfiles import finite_number as _number
@@ -212,6 +213,9 @@ def _parse_circle(table, fail) -> CircleRanges:
     field = "omega" if "omega" in table else "frequency_hz"
     omega = parse_range(table[field], where, field, fail)
     if field == "frequency_hz":
+        if max(abs(omega[0]), abs(omega[1])) > MAX_FREQUENCY_HZ:
+            fail(where, field, f"must be at most {MAX_FREQUENCY_HZ:.4g} Hz in size (so that omega = 2 pi "
+                 f"frequency_hz is finite), got [{omega[0]:g}, {omega[1]:g}]")  # fmt: skip
         omega = (2 * np.pi * omega[0], 2 * np.pi * omega[1])
     phase = parse_range(table.get("phase", 0.0), where, "phase", fail)
     normal = table.get("normal", "z")

@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rise_jax.field_bounds import ANGLE, AXIS, LENGTH
+from rise_jax.field_bounds import ANGLE, AXIS, LENGTH, MAX_INERTIA, MAX_MASS
 from rise_jax.inertia import RigidBody, check_inertia, combine, transformed
 from rise_jax.textfiles import finite_number, read_toml
 
@@ -248,17 +248,20 @@ def _check_elements(root, fail):
             if element is None or not element.get("link"):
                 fail(f"joint '{name}': no <{end} link=...>")
         _check_origin(joint.find("origin"), f"joint '{name}': ", fail)
-        _check_numbers(joint.find("axis"), "xyz", f"joint '{name}': <axis xyz>", "axis", fail)
+        axis = f"joint '{name}': <axis xyz=...> must be 3 finite numbers, not all zero"
+        _check_numbers(joint.find("axis"), "xyz", f"joint '{name}': <axis xyz>", "axis", fail, axis)
 
 
 def _check_origin(origin, where, fail):
-    """The raw <origin xyz rpy> numbers, each within its own bound (rise_jax.model's)."""
-    _check_numbers(origin, "xyz", f"{where}<origin xyz>", "length", fail)
-    _check_numbers(origin, "rpy", f"{where}<origin rpy>", "angle", fail)
+    """The raw <origin xyz rpy> numbers, each finite and within its own bound (rise_jax.model's)."""
+    _check_numbers(origin, "xyz", f"{where}<origin xyz>", "length", fail, f"{where}<origin> must be finite")
+    _check_numbers(origin, "rpy", f"{where}<origin rpy>", "angle", fail, f"{where}<origin> must be finite")
 
 
-def _check_numbers(element, attribute, where, kind, fail):
-    """Finite numbers within the model file's bound for ``kind`` (others are left to the later checks)."""
+def _check_numbers(element, attribute, where, kind, fail, not_finite):
+    """Finite numbers (else the message ``not_finite``) within the model file's bound for
+    ``kind``, before the parser computes anything from them; other problems are left to the
+    later checks."""
     text = None if element is None else element.get(attribute)
     if text is None:
         return
@@ -266,8 +269,10 @@ def _check_numbers(element, attribute, where, kind, fail):
         values = [float(v) for v in text.split()]
     except ValueError:
         return  # not numbers: the parser's message says so
-    if len(values) != 3 or not all(np.isfinite(values)):
+    if len(values) != 3:
         return  # the later checks name these
+    if not all(np.isfinite(values)):  # a 400-digit number reads as inf
+        fail(f"{not_finite}, got {attribute} = {values}")
     bound = {"length": LENGTH, "angle": ANGLE, "axis": AXIS}[kind]
     if max(abs(v) for v in values) > bound["bound"]:
         fail(f"{where}: {bound['what']}, got {[float(f'{v:.6g}') for v in values]}")
@@ -364,11 +369,13 @@ def _body(links, joint, head, members, fail):
         if inertial is None:
             continue
         mass = finite_number(inertial.mass, lambda m, name=name: fail(f"link '{name}': <mass>: {m}"))
-        if mass < 0:
-            fail(f"link '{name}': <mass> must be >= 0 kg, got {mass}")
+        if not 0 <= mass <= MAX_MASS:
+            fail(f"link '{name}': <mass> must be >= 0 kg and at most {MAX_MASS:g} kg, got {mass}")
         inertia = np.asarray(inertial.inertia, np.float64)
         if not np.all(np.isfinite(inertia)):
             fail(f"link '{name}': <inertia> entries must be finite")
+        if np.max(np.abs(inertia)) > MAX_INERTIA:
+            fail(f"link '{name}': <inertia> entries must be at most {MAX_INERTIA:g} kg m^2 in size")
         check_inertia(inertia, lambda m, name=name: fail(f"link '{name}': <inertia>: {m}"))
         origin = _origin(inertial.origin)
         if not np.all(np.isfinite(origin)):

@@ -37,6 +37,7 @@ from functools import cached_property
 
 import numpy as np
 
+from rise_jax.field_bounds import AXIS, LENGTH
 from rise_jax.textfiles import finite_number
 
 # --- presets: the paper's vehicle class -----------------------------------------------------
@@ -285,8 +286,8 @@ def parse_rotors(table: dict, fail) -> Rotors:
                 rfail(key, "unknown key")
             if key in overrides:
                 rfail(key, "also given for every rotor at the top of [rotors]: give it in one place")
-        columns["position"].append(_vector(entry, "position", rfail))
-        columns["axis"].append(_vector(entry, "axis", rfail, default=(0.0, 0.0, 1.0)))
+        columns["position"].append(_vector(entry, "position", rfail, **LENGTH))
+        columns["axis"].append(_vector(entry, "axis", rfail, default=(0.0, 0.0, 1.0), **AXIS))
         spin = entry.get("spin")
         if not isinstance(spin, str) or spin not in _SPINS:
             rfail("spin", f"must be \"ccw\" or \"cw\", got {spin!r}")
@@ -304,7 +305,8 @@ def parse_rotors(table: dict, fail) -> Rotors:
     return make_rotors(**columns, name="rotors", fail=fail)
 
 
-def _vector(table, key, fail, default=None) -> list:
+def _vector(table, key, fail, bound, what, default=None) -> list:
+    """3 finite numbers, each at most ``bound`` in size (checked before any norm or rank is taken)."""
     if key not in table:
         if default is None:
             fail(key, "missing")
@@ -312,4 +314,7 @@ def _vector(table, key, fail, default=None) -> list:
     value = table[key]
     if not isinstance(value, list) or len(value) != 3:
         fail(key, f"must be a list of 3 numbers, got {value!r}")
-    return [finite_number(v, lambda m: fail(key, m)) for v in value]
+    vector = [finite_number(v, lambda m: fail(key, m)) for v in value]
+    if max(abs(v) for v in vector) > bound:
+        fail(key, f"{what}, got {[float(f'{v:.6g}') for v in vector]}")
+    return vector

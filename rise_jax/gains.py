@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.controllers import CONTROLLERS, gain_spec
+from rise_jax.controllers import CONTROLLERS, ControlSettings, gain_spec
 from rise_jax.controllers.spec import channel_names
 from rise_jax.dynamics import mass_matrix, zero_pose_mass_diagonal
 from rise_jax.model import paper_model
@@ -37,6 +37,38 @@ class GainsError(ValueError):
     """A gains file or dict that cannot be used; the message says what and how to fix it."""
 
 
+# The controller settings a gains file may carry in its "control" entry: the roll/pitch
+# command filter its gains were tuned with. Gains tuned for a vehicle whose motion capture
+# arrives at 120 Hz with a slower, filtered attitude reference fail with the default
+# filter, so the file states the filter and every command flies the gains with it.
+CONTROL_KEYS = ("filter_wn", "filter_zeta", "attitude_reference")
+
+
+def control_block(raw: dict, source: str = "<gains>") -> dict:
+    """The validated "control" entry of a parsed gains file ({} when it has none)."""
+    block = raw.get("control", {})
+    if not isinstance(block, dict):
+        raise GainsError(f"{source}: entry control must be an object such as {{\"filter_wn\": 20.0}}, got {block!r}")
+    unknown = [k for k in block if k not in CONTROL_KEYS]
+    if unknown:
+        raise GainsError(f"{source}: entry control: unknown keys {', '.join(unknown)}; use {', '.join(CONTROL_KEYS)}")
+    for key, value in block.items():
+        numeric = key != "attitude_reference"
+        if numeric and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            raise GainsError(f"{source}: entry control.{key} must be a number, got {value!r}")
+        try:
+            ControlSettings(**{key: float(value) if numeric else value})
+        except (ValueError, TypeError, OverflowError) as exc:
+            raise GainsError(f"{source}: entry control.{key}: {exc}") from None
+    return {k: float(v) if k != "attitude_reference" else v for k, v in block.items()}
+
+
+def control_of(settings: ControlSettings) -> dict:
+    """The "control" entry that records ``settings``: the keys that differ from the defaults."""
+    default = ControlSettings()
+    return {k: getattr(settings, k) for k in CONTROL_KEYS if getattr(settings, k) != getattr(default, k)}
+
+
 def validate_gains(controller: str, raw: dict, n_joints: int, source: str = "<gains>") -> dict:
     """Check names, lengths and positivity; return a dict of float64 numpy arrays."""
     if not isinstance(controller, str) or controller not in GAIN_SPECS:
@@ -45,7 +77,7 @@ def validate_gains(controller: str, raw: dict, n_joints: int, source: str = "<ga
     missing = [k for k in spec.names if k not in raw]
     if missing:
         raise GainsError(f"{source}: {controller} gains missing entries: {', '.join(missing)}")
-    unknown = [k for k in raw if k not in spec.names and k != "controller"]
+    unknown = [k for k in raw if k not in spec.names and k not in ("controller", "control")]
     if unknown:
         raise GainsError(f"{source}: unknown entries for {controller}: {', '.join(unknown)}")
     gains = {}
@@ -129,7 +161,30 @@ def warn_theorem2(controller: str, gains: dict, n_joints: int) -> None:
 
 
 def load_gains(path, n_joints: int, controller: str | None = None, warn: bool = True) -> tuple[str, dict]:
-    """Read a gains file -> (controller, gains as jnp arrays). Raises GainsError."""
+    """Read a gains file -> (controller, gains as jnp arrays). Raises GainsError.
+
+    The file's "control" entry, if any, is checked here and read by :func:`load_gains_control`.
+    """
+    raw = _read_gains_json(path)
+    path = Path(path)
+    file_controller = raw.get("controller", controller)
+    if file_controller is None:
+        raise GainsError(f"{path}: missing entry 'controller' (one of {', '.join(CONTROLLERS)})")
+    if controller is not None and file_controller != controller:
+        raise GainsError(f"{path}: gains are for {file_controller!r}, but controller {controller!r} was asked for")
+    gains = validate_gains(file_controller, raw, n_joints, source=str(path))
+    control_block(raw, str(path))
+    if warn:
+        warn_theorem2(file_controller, gains, n_joints)
+    return file_controller, {k: jnp.asarray(v) for k, v in gains.items()}
+
+
+def load_gains_control(path) -> dict:
+    """The controller settings a gains file carries (its "control" entry; {} when none)."""
+    return control_block(_read_gains_json(path), str(path))
+
+
+def _read_gains_json(path) -> dict:
     path = Path(path)
     try:
         raw = json.loads(path.read_text())
@@ -143,31 +198,26 @@ def load_gains(path, n_joints: int, controller: str | None = None, warn: bool = 
         raise GainsError(f"{path}: a number in this gains file is out of range ({exc})") from None
     if not isinstance(raw, dict):
         raise GainsError(f"{path}: a gains file is a JSON object of named entries")
-    file_controller = raw.get("controller", controller)
-    if file_controller is None:
-        raise GainsError(f"{path}: missing entry 'controller' (one of {', '.join(CONTROLLERS)})")
-    if controller is not None and file_controller != controller:
-        raise GainsError(f"{path}: gains are for {file_controller!r}, but controller {controller!r} was asked for")
-    gains = validate_gains(file_controller, raw, n_joints, source=str(path))
-    if warn:
-        warn_theorem2(file_controller, gains, n_joints)
-    return file_controller, {k: jnp.asarray(v) for k, v in gains.items()}
+    return raw
 
 
-def gains_to_json(controller: str, gains: dict) -> str:
-    """The text of a gains file (the format :func:`load_gains` reads)."""
+def gains_to_json(controller: str, gains: dict, control: dict | None = None) -> str:
+    """The text of a gains file (the format :func:`load_gains` reads); ``control``: its
+    "control" entry (written when not empty; see :data:`CONTROL_KEYS`)."""
     if controller not in GAIN_SPECS:
         raise GainsError(f"unknown controller {controller!r}; choose one of {', '.join(CONTROLLERS)}")
     doc = {"controller": controller}
     for name in gain_spec(controller).names:
         value = np.asarray(gains[name], dtype=np.float64)
         doc[name] = float(value) if value.ndim == 0 else [float(v) for v in value]
+    if control:
+        doc["control"] = control_block({"control": dict(control)})
     return json.dumps(doc, indent=2) + "\n"
 
 
-def save_gains(path, controller: str, gains: dict) -> None:
+def save_gains(path, controller: str, gains: dict, control: dict | None = None) -> None:
     """Write gains in the format :func:`load_gains` reads (atomically: never half a file)."""
-    write_text(path, gains_to_json(controller, gains))
+    write_text(path, gains_to_json(controller, gains, control))
 
 
 # Gains whose entries are forces or torques (they scale with the channel's inertia); the

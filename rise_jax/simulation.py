@@ -14,6 +14,7 @@ import numpy as np
 
 from rise_jax.animation import animate
 from rise_jax.controllers import ControlSettings
+from rise_jax.gains import load_gains_control
 from rise_jax.loop.realism import Realism, load_realism
 from rise_jax.metrics import rollout_dict
 from rise_jax.plots import plot_tracking_errors
@@ -80,6 +81,8 @@ def simulate(
         controller: "rise", "dob" or "asmc".
         scenario: "1" or "2" (the paper's), a scenario TOML path, or a Scenario.
         gains: None (the controller's shipped gains), a gains JSON path, or a dict of arrays.
+            A file's "control" entry (the command filter it was tuned with) is used
+            unless ``settings`` is given.
         duration: s; default the scenario file's, else 15.
         scale: the true plant's masses and inertias are (1 + scale) x nominal (0.3: the paper's).
         disturbance: False drops the scenario's disturbance.
@@ -99,7 +102,9 @@ def simulate(
         raise ValueError(f"scale {scale} makes masses non-positive or infinite; use a finite value > -1")
     problem = load_problem(model, scenario, disturbance)
     resolved = resolve_gains(controller, gains, problem.model, problem.nominal)
-    base = settings if settings is not None else SimSettings(control=ControlSettings())
+    # a gains file's "control" entry (its command filter) applies unless settings are given
+    carried = load_gains_control(gains) if isinstance(gains, (str, Path)) else {}
+    base = settings if settings is not None else SimSettings(control=ControlSettings(**carried))
     run_settings = replace(base, duration=duration or (problem.duration if settings is None else base.duration))
     if realism is not None:
         run_settings = replace(run_settings, realism=realism if isinstance(realism, Realism) else load_realism(realism))

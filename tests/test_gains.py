@@ -1,13 +1,16 @@
 """Gains files (rise_jax/gains.py): shipped defaults, Table I, round trip, validation, Theorem 2."""
 
+import argparse
 import json
 import re
 import warnings
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from rise_jax.cli import common
 from rise_jax.gains import (
     CONTROLLERS,
     GAIN_SPECS,
@@ -15,11 +18,14 @@ from rise_jax.gains import (
     channel_names,
     default_gains,
     load_gains,
+    load_gains_control,
     save_gains,
     theorem2_violations,
     validate_gains,
     warn_theorem2,
 )
+
+DATA = Path(__file__).resolve().parents[1] / "rise_jax" / "data" / "gains"
 
 # Table I of the seed paper (RISE gains for the 2-joint arm).
 TABLE_I = {
@@ -432,3 +438,73 @@ def test_booleans_and_strings_are_not_gains(tmp_path, bad):
     path.write_text(json.dumps(doc))
     with pytest.raises(GainsError, match="rho_u"):
         load_gains(path, 2, warn=False)
+
+
+# --- the command filter a gains file carries ------------------------------------------------
+
+
+def test_a_gains_file_carries_its_command_filter(tmp_path):
+    _, gains = load_gains(DATA / "rise_table1.json", 2)
+    path = tmp_path / "g.json"
+    save_gains(path, "rise", gains, control={"filter_wn": 20.0, "attitude_reference": "filtered"})
+    assert load_gains_control(path) == {"filter_wn": 20.0, "attitude_reference": "filtered"}
+    _, again = load_gains(path, 2)  # the gains themselves read as before
+    assert all(np.array_equal(np.asarray(again[k]), np.asarray(gains[k])) for k in gains)
+    save_gains(path, "rise", gains)  # no control entry: none written, none read
+    assert "control" not in json.loads(path.read_text())
+    assert load_gains_control(path) == {}
+
+
+@pytest.mark.parametrize(
+    "block, message",
+    [
+        ({"filter_wn": -1.0}, "control.filter_wn"),
+        ({"filter_wn": "fast"}, "control.filter_wn must be a number"),
+        ({"filter_wn": True}, "control.filter_wn must be a number"),
+        ({"attitude_reference": "sideways"}, "control.attitude_reference"),
+        ({"filter_zeta": 0}, "control.filter_zeta"),
+        ({"sign": "smooth"}, "unknown keys sign"),
+        ([20.0], "entry control must be an object"),
+    ],
+)
+def test_a_bad_control_entry_is_one_clear_error(tmp_path, block, message):
+    doc = json.loads((DATA / "rise_table1.json").read_text()) | {"control": block}
+    path = tmp_path / "g.json"
+    path.write_text(json.dumps(doc))
+    for read in (lambda: load_gains(path, 2), lambda: load_gains_control(path)):
+        with pytest.raises(GainsError, match=re.escape(message)):
+            read()
+
+
+def test_a_huge_integer_in_the_control_entry_is_refused(tmp_path):
+    text = (DATA / "rise_table1.json").read_text().rstrip().rstrip("}") + ', "control": {"filter_wn": ' + "9" * 400 + "}}"
+    path = tmp_path / "g.json"
+    path.write_text(text)
+    with pytest.raises(GainsError, match="control.filter_wn"):
+        load_gains_control(path)
+
+
+def test_flags_win_over_the_gains_file_and_the_file_over_the_defaults(tmp_path):
+    _, gains = load_gains(DATA / "rise_table1.json", 2)
+    path = tmp_path / "g.json"
+    save_gains(path, "rise", gains, control={"filter_wn": 20.0, "attitude_reference": "filtered"})
+    parser = argparse.ArgumentParser()
+    common.add_problem_flags(parser)
+    common.add_rollout_flags(parser)
+    parser.add_argument("--gains")
+
+    def control(*argv):
+        args = parser.parse_args([*argv])
+        return common.rollout_settings(args, 1.0, control=common.gains_control(args)).control
+
+    assert (control().filter_wn, control().attitude_reference) == (100.0, "auto")  # shipped gains: the defaults
+    assert (control("--gains", str(path)).filter_wn, control("--gains", str(path)).attitude_reference) == (20.0, "filtered")
+    flagged = control("--gains", str(path), "--filter-wn", "30")
+    assert (flagged.filter_wn, flagged.attitude_reference) == (30.0, "filtered")
+    other = tmp_path / "h.json"
+    save_gains(other, "rise", gains)
+    args = parser.parse_args([])
+    with pytest.raises(common.UsageError, match="ask for different command filters"):
+        common.gains_control(args, [str(path), str(other)])
+    args = parser.parse_args(["--filter-wn", "30", "--attitude-reference", "raw"])
+    assert common.gains_control(args, [str(path), str(other)]) in ({}, {"filter_wn": 20.0, "attitude_reference": "filtered"})

@@ -113,8 +113,10 @@ class RunFiles:
 
     has_checkpoint = staticmethod(has_checkpoint)
 
-    def __init__(self, out, controller: str):
-        self.out, self.controller = Path(out), controller
+    def __init__(self, out, controller: str, control: dict | None = None):
+        # control: the gains files' "control" entry (rise_jax.gains.CONTROL_KEYS), the
+        # command filter the gains are tuned with, so each file flies as it was tuned
+        self.out, self.controller, self.control = Path(out), controller, control
         self.out.mkdir(parents=True, exist_ok=True)
 
     @property
@@ -132,11 +134,11 @@ class RunFiles:
         write_text(self.out / "history.csv", buffer.getvalue())
 
     def write_best(self, gains: dict) -> None:
-        save_gains(self.out / "best_gains.json", self.controller, gains)  # atomic
+        save_gains(self.out / "best_gains.json", self.controller, gains, self.control)  # atomic
 
     def write_start(self, gains: dict) -> None:
         """start_gains.json: where the optimiser starts, after the control-rate restoration."""
-        save_gains(self.out / "start_gains.json", self.controller, gains)
+        save_gains(self.out / "start_gains.json", self.controller, gains, self.control)
 
     def save_checkpoint(self, doc: dict, arrays: dict) -> None:
         """Arrays file first, then checkpoint.json (the commit point), both fsynced."""

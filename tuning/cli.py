@@ -20,7 +20,7 @@ from pathlib import Path
 from rise_jax import metrics as schema
 from rise_jax.cli import common
 from rise_jax.control_rate import CONTROL_RATE_LIMIT
-from rise_jax.gains import save_gains, theorem2_violations
+from rise_jax.gains import control_of, save_gains, theorem2_violations
 from rise_jax.output_files import write_figure, write_json
 from rise_jax.scenario_family import default_family, load_family
 from rise_jax.tool_family import Rejections
@@ -141,7 +141,7 @@ def prepare(args):
         raise common.UsageError(f"--enforce-lemma2 applies to the RISE controller only, not {args.controller}")
     model, nominal, scenario, duration = common.load_problem(args)
     gains = common.load_gains(args, args.controller, model, nominal)
-    base = common.rollout_settings(args, duration, record=False)
+    base = common.rollout_settings(args, duration, control=common.gains_control(args), record=False)
     settings = common.usage(
         replace, base,
         saturate=not args.no_saturation, noise_q=args.noise_q, noise_qd=args.noise_qd,
@@ -193,7 +193,7 @@ def prepare(args):
         if family is not None and family.end_effector is not None:
             common.say("sampling the family's tool paths: inverse kinematics for every draw (compiling…)")
         tuner = Tuner(problem, config, param)
-        files = RunFiles(out, args.controller)
+        files = RunFiles(out, args.controller, control_of(settings.control))
         try:
             result = common.usage(run_tuning, tuner, files, resume=args.resume, log=common.say)
         except KeyboardInterrupt:
@@ -210,7 +210,7 @@ def prepare(args):
                 common.say(f"no point on the line back to the initial gains shows a success rate of "
                            f"{args.target_success:g} on {args.validate_draws} draws (best lower bound {best:.4%}); "
                            f"gains.json holds the tuned gains")  # fmt: skip
-        save_gains(out / "gains.json", args.controller, final)
+        save_gains(out / "gains.json", args.controller, final, files.control)
         report = {
             "controller": args.controller,
             "method": args.method,

@@ -23,6 +23,7 @@ import numpy as np
 from rise_jax.cli import common
 from rise_jax.loop.realism import load_realism, realism_for_key
 from rise_jax.control_rate import CONTROL_RATE_LIMIT, coordinate_names, make_rate_factors
+from rise_jax.controllers import ControlSettings
 from rise_jax.references import Scenario
 from rise_jax.rollout import SimSettings
 from rise_jax.sampled_loop import make_loop_spectrum, windows_over
@@ -63,8 +64,9 @@ def prepare(args):
     if period > 0.1:
         raise common.UsageError(f"control period --dt x --control-every = {period:g} s is longer than 0.1 s")
     realism = common.usage(load_realism, args.realism)
+    control = common.usage(ControlSettings, **common.gains_control(args))  # the command filter the gains fly with
     settings = common.usage(SimSettings, duration=duration, dt=args.dt, control_every=args.control_every, record=False,
-                            realism=realism)  # fmt: skip
+                            realism=realism, control=control)  # fmt: skip
     n_times = int(duration / args.time_step) + 1
     if n_times > 1_000_000:
         raise common.UsageError(f"--time-step {args.time_step} gives {n_times} times; use a coarser grid")

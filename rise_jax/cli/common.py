@@ -26,7 +26,7 @@ from rise_jax.controllers import (
     CONTROLLERS,  # noqa: F401 -- every command's --controller choices
     ControlSettings,
 )
-from rise_jax.gains import theorem2_violations
+from rise_jax.gains import load_gains_control, theorem2_violations
 from rise_jax.loop.realism import load_realism
 from rise_jax.problem import check_settings_horizon, resolve_gains
 from rise_jax.problem import load_problem as resolve_problem
@@ -140,10 +140,14 @@ def add_rollout_flags(p: argparse.ArgumentParser) -> None:
     """How the closed loop is integrated and judged."""
     p.add_argument("--dt", type=time_step, default=1e-3, help="plant RK4 step, s (<= 0.1)")
     p.add_argument("--control-every", type=positive_int, default=1, help="plant steps per control period")
-    p.add_argument("--filter-wn", type=positive_float, default=100.0, help="roll/pitch command filter wn, rad/s")
     p.add_argument(
-        "--attitude-reference", choices=("auto", "filtered", "raw"), default="auto",
-        help="desired roll/pitch: eq. (9) directly (raw), the command filter's output, or the controller's choice",
+        "--filter-wn", type=positive_float, default=None,
+        help="roll/pitch command filter wn, rad/s (default: the gains file's \"control\" entry, else 100)",
+    )  # fmt: skip
+    p.add_argument(
+        "--attitude-reference", choices=("auto", "filtered", "raw"), default=None,
+        help="desired roll/pitch: eq. (9) directly (raw), the command filter's output, or the controller's choice "
+        "(default: the gains file's \"control\" entry, else auto)",
     )  # fmt: skip
     p.add_argument(
         "--max-position-error", type=positive_or_inf, default=2.0,
@@ -219,8 +223,39 @@ def load_gains(args, controller: str, model, nominal, path=None):
     return usage(resolve_gains, controller, path if path is not None else args.gains, model, nominal)
 
 
-def rollout_settings(args, duration: float, **overrides):
-    """SimSettings from the rollout (and, where registered, sign) flags."""
+def gains_control(args, paths=None) -> dict:
+    """The controller settings the gains files carry ("control" entries; {} for shipped gains).
+
+    ``paths``: the gains files (default: ``--gains``). Files that ask for different
+    settings are a UsageError unless the flags choose.
+    """
+    paths = [getattr(args, "gains", None)] if paths is None else list(paths)
+    blocks = {str(path) if path is not None else "shipped gains": usage(load_gains_control, path) if path is not None
+              else {} for path in paths}  # fmt: skip
+    distinct = {tuple(sorted(b.items())) for b in blocks.values()}
+    if len(distinct) > 1:
+        chosen = getattr(args, "filter_wn", None) is not None and getattr(args, "attitude_reference", None) is not None
+        if not chosen:
+            raise UsageError(
+                f"the gains files ask for different command filters ({'; '.join(f'{p}: {b}' for p, b in blocks.items())}); "
+                "choose one with --filter-wn and --attitude-reference"
+            )
+    return next(iter(blocks.values()), {})
+
+
+def rollout_settings(args, duration: float, control: dict | None = None, **overrides):
+    """SimSettings from the rollout (and, where registered, sign) flags.
+
+    ``control``: the gains file's "control" entry (:func:`gains_control`); a flag given
+    on the command line wins over it, and it wins over the defaults.
+    """
+    from_file = control or {}
+    default = ControlSettings()
+
+    def chosen(flag: str, key: str):
+        value = getattr(args, flag, None)
+        return value if value is not None else from_file.get(key, getattr(default, key))
+
     period = args.dt * args.control_every
     if period > 0.1:
         raise UsageError(
@@ -231,8 +266,9 @@ def rollout_settings(args, duration: float, **overrides):
         control = ControlSettings(
             sign=getattr(args, "sign", "exact"),
             sign_eps=getattr(args, "eps", 1e-2),
-            filter_wn=args.filter_wn,
-            attitude_reference=args.attitude_reference,
+            filter_wn=chosen("filter_wn", "filter_wn"),
+            filter_zeta=from_file.get("filter_zeta", default.filter_zeta),
+            attitude_reference=chosen("attitude_reference", "attitude_reference"),
         )
         settings = SimSettings(
             duration=args.duration or duration,

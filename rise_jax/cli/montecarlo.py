@@ -100,7 +100,7 @@ def prepare(args):
     )
     tolerances = {m: getattr(args, a) for a, m in TOLERANCES.items() if getattr(args, a) is not None}
     model, nominal, scenario, duration = common.load_problem(args)
-    settings = common.rollout_settings(args, duration, record=False)
+    settings = common.rollout_settings(args, duration, control=common.gains_control(args, files), record=False)
     gains = {}
     for controller, path in zip(controllers, files):  # every input resolved before any compile
         gains[controller] = common.load_gains(args, controller, model, nominal, path=path)

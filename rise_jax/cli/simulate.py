@@ -104,7 +104,7 @@ def prepare(args):
         raise common.UsageError(f"--scale {args.scale} makes masses non-positive; use a value > -1")
     model, nominal, scenario, duration = common.load_problem(args)
     gains = common.load_gains(args, args.controller, model, nominal)
-    settings = common.rollout_settings(args, duration)
+    settings = common.rollout_settings(args, duration, control=common.gains_control(args))
     target = _animation_target(args, settings.duration)
     common.warn_theorem2(args.controller, gains, model.n_joints)
     true_params = scale_params(nominal, 1.0 + args.scale)

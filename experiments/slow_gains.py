@@ -1,0 +1,63 @@
+"""A RISE gains file with chosen channels made slower by time scaling, as a start for a
+vehicle whose motors lag (for example the ``lab`` realism profile).
+
+Slowing a channel's loop by a factor s (its bandwidth times s) scales what each gain
+multiplies by its time dimension: the position gain K_p by s^2, the velocity gain K_d,
+the error filter Lambda_1 and the feedback gain K + rho of eq. (12) by s (K is lowered so
+that K + rho scales, rho being one scalar per subsystem). Lambda_2 and Lambda_3 are kept,
+so Theorem 2 holds as before.
+
+    python -m experiments.slow_gains --attitude 0.7 --z 0.5 --out rise_lab_start.json
+
+starts from Table I (``--gains FILE`` for another RISE gains file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from rise_jax.gains import load_gains, save_gains
+
+FLOOR = 1e-3  # K must stay positive (validate_gains); where K + rho would go below rho, K is this
+
+
+def slowed(gains: dict, attitude: float = 1.0, z: float = 1.0, joints: float = 1.0, xy: float = 1.0) -> dict:
+    """``gains`` with q_f = [z; roll; pitch; yaw; joints] and q_u = [x; y] slowed by the factors."""
+    g = {k: np.asarray(v, float) for k, v in gains.items()}
+    factor = np.ones(len(g["K_fp"]))
+    factor[0], factor[1:4], factor[4:] = z, attitude, joints
+    out = dict(g)
+    for sub, s in (("f", factor), ("u", np.full(len(g["K_up"]), float(xy)))):
+        rho = float(g[f"rho_{sub}"])
+        out[f"K_{sub}p"] = g[f"K_{sub}p"] * s**2
+        out[f"K_{sub}d"] = g[f"K_{sub}d"] * s
+        out[f"Lambda_{sub}1"] = g[f"Lambda_{sub}1"] * s
+        out[f"K_{sub}"] = np.maximum(s * (g[f"K_{sub}"] + rho) - rho, FLOOR)
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--gains", type=Path, help="RISE gains file to start from (default: Table I)")
+    for name in ("attitude", "z", "joints", "xy"):
+        p.add_argument(f"--{name}", type=float, default=1.0, help=f"bandwidth factor of the {name} channels")
+    p.add_argument("--out", type=Path, required=True)
+    args = p.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)  # the file's numbers as written, not rounded to float32
+    source = args.gains or Path(__file__).resolve().parents[1] / "rise_jax" / "data" / "gains" / "rise_table1.json"
+    n_joints = len(json.loads(source.read_text())["K_fp"]) - 4
+    controller, gains = load_gains(source, n_joints, warn=False)
+    if controller != "rise":
+        p.error(f"{source} holds {controller} gains; this rule is for RISE")
+    save_gains(args.out, "rise", slowed(gains, args.attitude, args.z, args.joints, args.xy))
+    print(f"-> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -7,9 +7,13 @@ the error filter Lambda_1 and the feedback gain K + rho of eq. (12) by s (K is l
 that K + rho scales, rho being one scalar per subsystem). Lambda_2 and Lambda_3 are kept,
 so Theorem 2 holds as before.
 
-    python -m experiments.slow_gains --attitude 0.7 --z 0.5 --out rise_lab_start.json
+    python -m experiments.slow_gains --attitude 0.7 --yaw 0.15 --z 0.5 --filter-wn 20 \
+        --attitude-reference filtered --out rise_lab_start.json
 
-starts from Table I (``--gains FILE`` for another RISE gains file).
+starts from Table I (``--gains FILE`` for another RISE gains file). ``--filter-wn`` and
+``--attitude-reference`` go into the file's "control" entry: the roll/pitch command
+filter the gains are to be flown with (a slower, filtered attitude reference for motion
+capture at 120 Hz).
 """
 
 from __future__ import annotations
@@ -26,11 +30,14 @@ from rise_jax.gains import load_gains, save_gains
 FLOOR = 1e-3  # K must stay positive (validate_gains); where K + rho would go below rho, K is this
 
 
-def slowed(gains: dict, attitude: float = 1.0, z: float = 1.0, joints: float = 1.0, xy: float = 1.0) -> dict:
-    """``gains`` with q_f = [z; roll; pitch; yaw; joints] and q_u = [x; y] slowed by the factors."""
+def slowed(gains: dict, attitude: float = 1.0, z: float = 1.0, joints: float = 1.0, xy: float = 1.0,
+           yaw: float = 1.0) -> dict:  # fmt: skip
+    """``gains`` with q_f = [z; roll; pitch; yaw; joints] and q_u = [x; y] slowed by the
+    factors; yaw by ``attitude`` x ``yaw``."""
     g = {k: np.asarray(v, float) for k, v in gains.items()}
     factor = np.ones(len(g["K_fp"]))
     factor[0], factor[1:4], factor[4:] = z, attitude, joints
+    factor[3] *= yaw
     out = dict(g)
     for sub, s in (("f", factor), ("u", np.full(len(g["K_up"]), float(xy)))):
         rho = float(g[f"rho_{sub}"])
@@ -46,6 +53,10 @@ def main(argv=None) -> int:
     p.add_argument("--gains", type=Path, help="RISE gains file to start from (default: Table I)")
     for name in ("attitude", "z", "joints", "xy"):
         p.add_argument(f"--{name}", type=float, default=1.0, help=f"bandwidth factor of the {name} channels")
+    p.add_argument("--yaw", type=float, default=1.0,
+                   help="further factor of the yaw channel (a multirotor's yaw authority, rotor drag, is small)")
+    p.add_argument("--filter-wn", type=float, help="rad/s: the command filter to fly the gains with")
+    p.add_argument("--attitude-reference", choices=("auto", "filtered", "raw"))
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)  # the file's numbers as written, not rounded to float32
@@ -54,7 +65,9 @@ def main(argv=None) -> int:
     controller, gains = load_gains(source, n_joints, warn=False)
     if controller != "rise":
         p.error(f"{source} holds {controller} gains; this rule is for RISE")
-    save_gains(args.out, "rise", slowed(gains, args.attitude, args.z, args.joints, args.xy))
+    control = {k: v for k, v in (("filter_wn", args.filter_wn), ("attitude_reference", args.attitude_reference))
+               if v is not None}  # fmt: skip
+    save_gains(args.out, "rise", slowed(gains, args.attitude, args.z, args.joints, args.xy, args.yaw), control)
     print(f"-> {args.out}")
     return 0
 

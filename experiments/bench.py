@@ -24,7 +24,6 @@ Bad options exit with status 2 and one line on stderr, before any measurement.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 
@@ -129,7 +128,7 @@ def gradient_cost(model, nominal, draws: int, duration: float, dtype, realism=ID
         "variants": {},
     }
     for name, changes in GRADIENT_VARIANTS.items():
-        loss = make_batch_loss(model, "rise", param, dataclasses.replace(settings, **changes), LossConfig())
+        loss = make_batch_loss(model, "rise", param, settings.replace(**changes), LossConfig())
         loss_exe, c_grad, grad_temp = compiled(loss, grad_args)
         _, t_grad = _timed(loss_exe, *grad_args, repeats=2)
         result["variants"][name] = {

@@ -36,7 +36,6 @@ batch's (tested to 1e-9 relative).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -89,7 +88,7 @@ class BatchRollout:
 
     def __init__(self, model, controller: str, settings: SimSettings, mesh: Mesh | None = None):
         if settings.record:
-            settings = dataclasses.replace(settings, record=False)
+            settings = settings.replace(record=False)
         self.controller, self.settings = controller, settings
         self.mesh = draw_mesh() if mesh is None else mesh
         rollout = make_rollout(model, controller, settings)
@@ -329,7 +328,7 @@ def make_draw_simulator(model, controller: str, nominal, scenario: Scenario, spe
     the same plant, disturbance, sensor noise and realism draw, so its metrics are those
     of the batch. The simulation's dtype is the nominal's, as in :func:`run_montecarlo`.
     """
-    settings = dataclasses.replace(settings, record=True)
+    settings = settings.replace(record=True)
     dtype = jnp.asarray(nominal.base_mass).dtype
     cast = lambda tree: jax.tree.map(lambda x: np.asarray(x, dtype), tree)
     nominal = cast(nominal)

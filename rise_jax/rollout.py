@@ -17,7 +17,7 @@ carries a status code and the step of failure; nothing raises inside jit.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, fields, replace
 from typing import NamedTuple
 
 import jax
@@ -36,17 +36,44 @@ OK, NAN, ATTITUDE_LIMIT, NONPOSITIVE_THRUST, TRACKING_LOST = range(5)
 
 
 @dataclass(frozen=True)
-class SimSettings:
-    """Static settings of a rollout (hashable; resolved before tracing)."""
+class Numerics:
+    """How the horizon is discretised: its length, the plant's RK4 step, the control period."""
 
     duration: float = 15.0  # s
     dt: float = 1e-3  # s, RK4 step of the plant
     control_every: int = 1  # plant steps per control period
-    final_window: float = 5.0  # s, window of the final_rms_* metrics
-    record: bool = True  # keep the trajectory (False: metrics only, for large batches)
-    control: ControlSettings = field(default_factory=ControlSettings)
-    # The vehicle's sensors, estimator and actuators (rise_jax.loop.realism); the default,
-    # the ideal profile, is perfect sensing and the ideal [T; tau] actuator.
+
+    def __post_init__(self):
+        for name in ("dt", "duration"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite positive number of seconds, got {value}")
+        if int(self.control_every) != self.control_every or self.control_every < 1:
+            raise ValueError(f"control_every must be a positive integer, got {self.control_every}")
+        if self.n_steps < 1:
+            raise ValueError(
+                f"duration {self.duration} s is shorter than one control period "
+                f"({self.control_period:g} s = dt x control_every); lengthen the duration or shorten the period"
+            )
+        if self.n_steps > 100_000_000:
+            raise ValueError(f"{self.n_steps} control steps is too many; use a longer dt or a shorter duration")
+
+    @property
+    def control_period(self) -> float:
+        return self.dt * self.control_every
+
+    @property
+    def n_steps(self) -> int:
+        """Number of control periods in the horizon."""
+        return int(round(self.duration / self.control_period))
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """What the vehicle is: its sensors, estimator and actuators, input limits and measurement noise."""
+
+    # The realism profile (rise_jax.loop.realism); the default, the ideal profile, is
+    # perfect sensing and the ideal [T; tau] actuator.
     realism: Realism = IDEAL
     # Realism guards of the ideal actuator (off by default, so the paper reproduction is
     # unchanged; the tuner turns them on): clip the applied input to the model file's
@@ -54,6 +81,17 @@ class SimSettings:
     saturate: bool = False
     noise_q: float = 0.0  # std of the measurement noise on q (m, rad)
     noise_qd: float = 0.0  # std on qd (m/s, rad/s)
+
+    def __post_init__(self):
+        if not (0 <= self.noise_q < math.inf and 0 <= self.noise_qd < math.inf):
+            raise ValueError("measurement noise levels must be finite and >= 0")
+
+
+@dataclass(frozen=True)
+class Memory:
+    """How a rollout is computed, never what it computes: what it keeps, and what reverse mode stores."""
+
+    record: bool = True  # keep the trajectory (False: metrics only, for large batches)
     # Reverse-mode memory: > 0 wraps every chunk of this many control steps in
     # jax.checkpoint, so the gradient stores one carry per chunk, not every step.
     checkpoint_every: int = 0
@@ -63,6 +101,17 @@ class SimSettings:
     # 1.09 s / 34 MiB with 500-step chunks alone, 1.37 s / 134 MiB unchunked
     # (experiments/bench.py (d), one run).
     remat_step: bool = False
+
+    def __post_init__(self):
+        if int(self.checkpoint_every) != self.checkpoint_every or self.checkpoint_every < 0:
+            raise ValueError(f"checkpoint_every must be a non-negative integer, got {self.checkpoint_every}")
+
+
+@dataclass(frozen=True)
+class Judging:
+    """How an outcome is scored: the final-metrics window, the safety margins, the tracking bound."""
+
+    final_window: float = 5.0  # s, window of the final_rms_* metrics
     # Safety margins of the ``safety_violation`` metric (a smooth, differentiable warning
     # that grows BEFORE a failure, so a tuner gets a gradient away from it; the failure
     # tests themselves are unchanged): thrust below ``thrust_margin`` x the nominal hover
@@ -77,29 +126,82 @@ class SimSettings:
     max_position_error: float = 2.0
 
     def __post_init__(self):
-        for name in ("dt", "duration"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite positive number of seconds, got {value}")
         if not self.final_window > 0:
             raise ValueError(f"final_window must be positive, got {self.final_window}")
-        if int(self.control_every) != self.control_every or self.control_every < 1:
-            raise ValueError(f"control_every must be a positive integer, got {self.control_every}")
-        if self.n_steps < 1:
-            raise ValueError(
-                f"duration {self.duration} s is shorter than one control period "
-                f"({self.control_period:g} s = dt x control_every); lengthen the duration or shorten the period"
-            )
-        if self.n_steps > 100_000_000:
-            raise ValueError(f"{self.n_steps} control steps is too many; use a longer dt or a shorter duration")
-        if not (0 <= self.noise_q < math.inf and 0 <= self.noise_qd < math.inf):
-            raise ValueError("measurement noise levels must be finite and >= 0")
         if not self.max_position_error > 0:
             raise ValueError(f"max_position_error must be positive (inf: no bound), got {self.max_position_error}")
-        if int(self.checkpoint_every) != self.checkpoint_every or self.checkpoint_every < 0:
-            raise ValueError(f"checkpoint_every must be a non-negative integer, got {self.checkpoint_every}")
         if not self.thrust_margin > 0 or not 0 < self.tilt_margin < math.pi / 2:
             raise ValueError("thrust_margin must be > 0 and tilt_margin in (0, pi/2)")
+
+
+# The groups of SimSettings besides ``control``: attribute name -> class. Every field of a
+# group is also a keyword of SimSettings and an attribute of it ("flat names").
+GROUPS = {"numerics": Numerics, "vehicle": Vehicle, "memory": Memory, "judging": Judging}
+_GROUP_OF = {f.name: group for group, cls in GROUPS.items() for f in fields(cls)}
+
+
+@dataclass(frozen=True, init=False)
+class SimSettings:
+    """Static settings of a rollout (hashable; resolved before tracing), in four groups and
+    the controller's settings:
+
+    ``numerics`` (:class:`Numerics`)  duration, dt, control_every (so control_period, n_steps)
+    ``vehicle`` (:class:`Vehicle`)    realism, saturate, noise_q, noise_qd
+    ``memory`` (:class:`Memory`)      record, checkpoint_every, remat_step
+    ``judging`` (:class:`Judging`)    final_window, thrust_margin, tilt_margin, max_position_error
+    ``control`` (:class:`ControlSettings`)
+
+    Build it from groups, from the fields' own names, or both (a name given alone changes
+    that field of its group, the one passed or the default)::
+
+        SimSettings(duration=5.0, saturate=True, record=False)
+        SimSettings(numerics=Numerics(duration=5.0), vehicle=Vehicle(saturate=True), memory=Memory(record=False))
+
+    Every field reads under its own name too (``settings.duration``, ``settings.n_steps``).
+    :meth:`replace` changes fields or groups; :meth:`as_dict` gives the flat names.
+    """
+
+    numerics: Numerics
+    vehicle: Vehicle
+    memory: Memory
+    judging: Judging
+    control: ControlSettings
+
+    def __init__(self, *, numerics: Numerics | None = None, vehicle: Vehicle | None = None,
+                 memory: Memory | None = None, judging: Judging | None = None,
+                 control: ControlSettings | None = None, **fields_by_name):  # fmt: skip
+        groups = {"numerics": numerics, "vehicle": vehicle, "memory": memory, "judging": judging}
+        changes = {name: {} for name in GROUPS}
+        for name, value in fields_by_name.items():
+            if name not in _GROUP_OF:
+                raise TypeError(f"SimSettings got an unexpected keyword argument {name!r}")
+            changes[_GROUP_OF[name]][name] = value
+        for name, cls in GROUPS.items():
+            group = groups[name] if groups[name] is not None else cls()
+            if not isinstance(group, cls):
+                raise TypeError(f"SimSettings {name} must be a {cls.__name__}, got {type(group).__name__}")
+            object.__setattr__(self, name, replace(group, **changes[name]) if changes[name] else group)
+        object.__setattr__(self, "control", control if control is not None else ControlSettings())
+
+    def replace(self, **changes) -> SimSettings:
+        """These settings with ``changes``: groups (``numerics=Numerics(...)``, ``control=...``)
+        and fields under their own names (``duration=5.0``), each checked by its group."""
+        return SimSettings(**{**self.groups(), **changes})
+
+    def groups(self) -> dict:
+        """{"numerics": ..., "vehicle": ..., "memory": ..., "judging": ..., "control": ...}"""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def as_dict(self, without: tuple[str, ...] = ()) -> dict:
+        """Every field under its flat name, ``control`` as a dict of its own (the form
+        settings are written in), leaving out the groups named in ``without``."""
+        out = {}
+        for name, group in self.groups().items():
+            if name in without:
+                continue
+            values = asdict(group)
+            out.update({"control": values} if name == "control" else values)
+        return out
 
     @property
     def controller_settings(self) -> ControlSettings:
@@ -108,12 +210,21 @@ class SimSettings:
 
     @property
     def control_period(self) -> float:
-        return self.dt * self.control_every
+        """s, dt x control_every."""
+        return self.numerics.control_period
 
     @property
     def n_steps(self) -> int:
         """Number of control periods in the horizon."""
-        return int(round(self.duration / self.control_period))
+        return self.numerics.n_steps
+
+
+def _flat_name(group: str, name: str) -> property:
+    return property(lambda self: getattr(getattr(self, group), name), doc=f"``{group}.{name}``")
+
+
+for _name, _group in _GROUP_OF.items():
+    setattr(SimSettings, _name, _flat_name(_group, _name))
 
 
 def _replace(settings: ControlSettings, **changes) -> ControlSettings:

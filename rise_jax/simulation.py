@@ -6,7 +6,7 @@ files or dicts, the paper's defaults) and runs one jitted closed-loop rollout.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import jax
@@ -100,9 +100,9 @@ def simulate(
     problem = load_problem(model, scenario, disturbance)
     resolved = resolve_gains(controller, gains, problem.model, problem.nominal)
     base = settings if settings is not None else SimSettings(control=ControlSettings())
-    run_settings = replace(base, duration=duration or (problem.duration if settings is None else base.duration))
+    run_settings = base.replace(duration=duration or (problem.duration if settings is None else base.duration))
     if realism is not None:
-        run_settings = replace(run_settings, realism=realism if isinstance(realism, Realism) else load_realism(realism))
+        run_settings = run_settings.replace(realism=realism if isinstance(realism, Realism) else load_realism(realism))
     run = jax.jit(make_rollout(problem.model, controller, run_settings))
     true_params = scale_params(problem.nominal, 1.0 + scale)
     key = jax.random.PRNGKey(seed)

@@ -1,6 +1,5 @@
 """Closed loop: tracking, robustness runs, failure reporting, gradients."""
 
-import dataclasses
 from importlib import resources
 
 import jax
@@ -224,7 +223,7 @@ def test_checkpointing_changes_memory_not_the_gradient(no_arm):
     base = SimSettings(duration=0.12, record=False, control=ControlSettings(sign="smooth", sign_eps=0.05))
 
     def gradient(**changes):
-        rollout = make_rollout(model, "rise", dataclasses.replace(base, **changes))
+        rollout = make_rollout(model, "rise", base.replace(**changes))
         return jax.jit(jax.grad(lambda g: rollout(true, nominal, g, scenario).metrics.tracking_cost))(gains)
 
     plain = gradient()

@@ -111,14 +111,14 @@ def test_instantaneous_rotors_equal_the_ideal_actuator_in_closed_loop(paper):
     gains = rise_jax.default_gains("rise", model, nominal)
     true = scale_params(nominal, 1.3)
     ideal = jax.jit(make_rollout(model, "rise", base))(true, nominal, gains, scenario)
-    rotor = jax.jit(make_rollout(model, "rise", replace(base, realism=instant)))(true, nominal, gains, scenario)
+    rotor = jax.jit(make_rollout(model, "rise", base.replace(realism=instant)))(true, nominal, gains, scenario)
     assert int(rotor.metrics.status) == 0
     assert float(jnp.max(rotor.metrics.max_undelivered_command)) < 1e-9  # every command was feasible
     for field in ("q", "qd"):
         diff = float(jnp.max(jnp.abs(getattr(ideal.trajectory, field) - getattr(rotor.trajectory, field))))
         assert diff < 1e-6, (field, diff)
     # and a lag that is visible, for contrast
-    lagged = jax.jit(make_rollout(model, "rise", replace(base, realism=replace(instant, time_constants=(0.03, 0.06)))))
+    lagged = jax.jit(make_rollout(model, "rise", base.replace(realism=replace(instant, time_constants=(0.03, 0.06)))))
     slow = lagged(true, nominal, gains, scenario)
     assert float(jnp.max(jnp.abs(slow.trajectory.q - ideal.trajectory.q))) > 1e-4
 

@@ -4,7 +4,6 @@ Short horizons (0.3 s) and tiny batches; the compiled batch rollout is shared by
 module (compile is the expensive part). float64 throughout.
 """
 
-import dataclasses
 import json
 import os
 import subprocess
@@ -221,7 +220,7 @@ def test_measurement_noise_uses_each_draws_own_key(problem, runner):
     """SimSettings.noise_*: every draw gets its own noise (same plant -> different results),
     drawn from its ``noise_key``: permuting the keys permutes the results, bit for bit."""
     model, nominal, gains, scenario, settings = problem
-    noisy = make_batch_rollout(model, "rise", dataclasses.replace(settings, noise_q=1e-4, noise_qd=1e-3))
+    noisy = make_batch_rollout(model, "rise", settings.replace(noise_q=1e-4, noise_qd=1e-3))
     same_plant = UncertaintySpec("scale", 0.0)  # every draw's plant is the nominal one
     sampler = make_batch_sampler(nominal, scenario.disturbance, same_plant)
     draws = jax.tree.map(np.asarray, sampler(jax.random.PRNGKey(1), np.arange(4)))

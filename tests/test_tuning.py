@@ -388,7 +388,7 @@ def test_traced_sign_width_equals_the_static_one():
     gains, scenario = default_gains("rise", model, nominal), paper_scenario(2, model.n_joints)
     smooth = SimSettings(duration=0.2, record=False, control=ControlSettings(sign="smooth", sign_eps=0.05))
     static = jax.jit(make_rollout(model, "rise", smooth))(nominal, nominal, gains, scenario).metrics
-    other_width = replace(smooth, control=replace(smooth.control, sign_eps=1.0))
+    other_width = smooth.replace(control=replace(smooth.control, sign_eps=1.0))
     traced = jax.jit(lambda eps: make_rollout(model, "rise", other_width)(nominal, nominal, gains, scenario, sign_eps=eps))
     for a, b in zip(static, traced(0.05).metrics):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-15)

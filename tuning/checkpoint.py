@@ -42,9 +42,11 @@ CHECKPOINT = CHECKPOINT_NAME  # the name rise_jax.output_files checks for --resu
 FORMAT = 1
 HISTORY_FIELDS = ("iteration", "rollouts", "train_loss", "heldout_cost", "best_heldout_cost", "eps", "wall_time_s")
 _REQUIRED = ("fingerprint", "method", "iteration", "history", "best", "rollouts", "wall_time_s", "arrays")
-# Settings that change how a rollout is computed but not what it computes (memory knobs),
-# or that the tuner sets itself (the sign, the record flag, the controller's period).
-_NOT_FINGERPRINTED = {"record", "checkpoint_every", "remat_step", "control.sign", "control.sign_eps", "control.dt"}
+# The settings group that changes how a rollout is computed but never what it computes
+# (SimSettings.memory: the record flag, the gradient's checkpointing), and the controller
+# settings the tuner sets itself (the sign, its width, the controller's period).
+_NOT_FINGERPRINTED_GROUPS = ("memory",)
+_SET_BY_TUNER = {"control.sign", "control.sign_eps", "control.dt"}
 
 
 class CheckpointError(ValueError):
@@ -64,9 +66,12 @@ def run_fingerprint(problem, config, param) -> dict:
     their numbers, and the scenario's name), the TuneConfig except ``iterations`` and,
     with ``revert_factor`` 0, ``eval_every`` (a resumed run may be extended, or evaluated
     more or less often; Adam's returns to the best iterate happen at evaluations), the
-    uncertainty spec, the loss and the rollout settings except the memory knobs. Note that
-    with ``lr_schedule="cosine"`` or an annealed ``eps`` the schedule spans ``iterations``,
-    so extending such a run changes the remaining steps.
+    uncertainty spec, the loss and the rollout settings under their flat names
+    (``"settings.duration"``, ``"settings.control.filter_wn"``, ...) except the memory group
+    (``SimSettings.memory``: how a rollout is computed, never what it computes) and the
+    controller settings the tuner sets itself. Note that with ``lr_schedule="cosine"`` or an
+    annealed ``eps`` the schedule spans ``iterations``, so extending such a run changes the
+    remaining steps.
     """
     config_fields = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
     config_fields.pop("iterations")
@@ -86,8 +91,8 @@ def run_fingerprint(problem, config, param) -> dict:
         **config_fields,
         **_flatten("uncertainty", dataclasses.asdict(problem.uncertainty)),
         **_flatten("loss", dataclasses.asdict(problem.loss)),
-        **{k: v for k, v in _flatten("settings", dataclasses.asdict(problem.settings)).items()
-           if k.removeprefix("settings.") not in _NOT_FINGERPRINTED},
+        **{k: v for k, v in _flatten("settings", problem.settings.as_dict(without=_NOT_FINGERPRINTED_GROUPS)).items()
+           if k.removeprefix("settings.") not in _SET_BY_TUNER},
     }  # fmt: skip
     for key, owner in _FINGERPRINTED_WHEN_SET.items():
         source = config if owner == "config" else problem.loss

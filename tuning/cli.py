@@ -14,7 +14,7 @@ import csv
 import math
 import sys
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 
 from rise_jax import metrics as schema
@@ -143,7 +143,7 @@ def prepare(args):
     gains = common.load_gains(args, args.controller, model, nominal)
     base = common.rollout_settings(args, duration, record=False)
     settings = common.usage(
-        replace, base,
+        base.replace,
         saturate=not args.no_saturation, noise_q=args.noise_q, noise_qd=args.noise_qd,
         checkpoint_every=args.checkpoint_every if args.checkpoint_every < base.n_steps else 0,
         remat_step=args.remat_step, thrust_margin=args.thrust_margin, tilt_margin=args.tilt_margin,

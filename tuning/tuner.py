@@ -164,7 +164,7 @@ class Tuner:
         self.sampler = make_batch_sampler(p.nominal, p.scenario.disturbance, p.uncertainty)
         family = p.family is not None
         self.loss_fn = make_batch_loss(p.model, p.controller, param, self.train_settings(), p.loss, family)
-        eval_settings = replace(p.settings, record=False, control=replace(p.settings.control, sign="exact"))
+        eval_settings = p.settings.replace(record=False, control=replace(p.settings.control, sign="exact"))
         self.rate_fn = make_batch_rate(p.model, p.controller, param, self.train_settings(), family)
         self.stability_fn = None
         if p.loss.stability_weight > 0:
@@ -208,7 +208,7 @@ class Tuner:
         s = self.problem.settings
         # checkpoint_every / remat_step are the problem's (tune CLI: 500-step chunks, no
         # per-step remat: the fastest gradient at a few tens of MiB, experiments/bench.py (d)).
-        return replace(s, record=False, control=replace(s.control, sign="smooth"))
+        return s.replace(record=False, control=replace(s.control, sign="smooth"))
 
     def place(self, tree):
         """``tree`` (z or gains) replicated over the draw mesh: one signature for every iterate."""

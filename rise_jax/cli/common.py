@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable
-from dataclasses import replace
 
 import jax
 
@@ -30,7 +29,7 @@ from rise_jax.gains import theorem2_violations
 from rise_jax.loop.realism import load_realism
 from rise_jax.problem import check_settings_horizon, resolve_gains
 from rise_jax.problem import load_problem as resolve_problem
-from rise_jax.rollout import SimSettings
+from rise_jax.rollout import Judging, Numerics, SimSettings, Vehicle
 from rise_jax.uncertainty import UncertaintySpec
 
 DISTRIBUTIONS = ("uniform", "normal", "scale")
@@ -234,16 +233,13 @@ def rollout_settings(args, duration: float, **overrides):
             filter_wn=args.filter_wn,
             attitude_reference=args.attitude_reference,
         )
+        realism = load_realism(args.realism)
         settings = SimSettings(
-            duration=args.duration or duration,
-            dt=args.dt,
-            control_every=args.control_every,
+            numerics=Numerics(duration=args.duration or duration, dt=args.dt, control_every=args.control_every),
+            vehicle=Vehicle(realism=realism, saturate=getattr(args, "saturate", False)),
+            judging=Judging(max_position_error=args.max_position_error),
             control=control,
-            max_position_error=args.max_position_error,
-            saturate=getattr(args, "saturate", False),
-            realism=load_realism(args.realism),
-        )
-        settings = replace(settings, **overrides)
+        ).replace(**overrides)
         check_settings_horizon(settings)
         return settings
 

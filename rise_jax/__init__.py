@@ -42,7 +42,18 @@ if TYPE_CHECKING:
     from rise_jax.montecarlo import MonteCarloResult, run_montecarlo
     from rise_jax.problem import load_problem
     from rise_jax.references import Scenario, paper_scenario
-    from rise_jax.rollout import STATUS_NAMES, Metrics, RolloutResult, SimSettings, Trajectory, make_rollout
+    from rise_jax.rollout import (
+        STATUS_NAMES,
+        Judging,
+        Memory,
+        Metrics,
+        Numerics,
+        RolloutResult,
+        SimSettings,
+        Trajectory,
+        Vehicle,
+        make_rollout,
+    )
     from rise_jax.scenario_file import load_scenario
     from rise_jax.simulation import SimulationResult, simulate
     from rise_jax.uncertainty import UncertaintySpec, sample_draws, scale_params
@@ -52,8 +63,11 @@ _WHERE = {
     "ArmModel": "rise_jax.model",
     "ControlSettings": "rise_jax.controllers",
     "DecoupledForm": "rise_jax.decoupled",
+    "Judging": "rise_jax.rollout",
+    "Memory": "rise_jax.rollout",
     "Metrics": "rise_jax.rollout",
     "MonteCarloResult": "rise_jax.montecarlo",
+    "Numerics": "rise_jax.rollout",
     "PhysicalParams": "rise_jax.model",
     "RolloutResult": "rise_jax.rollout",
     "STATUS_NAMES": "rise_jax.rollout",
@@ -62,6 +76,7 @@ _WHERE = {
     "SimulationResult": "rise_jax.simulation",
     "Trajectory": "rise_jax.rollout",
     "UncertaintySpec": "rise_jax.uncertainty",
+    "Vehicle": "rise_jax.rollout",
     "coriolis_term": "rise_jax.dynamics",
     "decoupled_accelerations": "rise_jax.decoupled",
     "decoupled_form": "rise_jax.decoupled",
@@ -99,8 +114,11 @@ __all__ = [
     "ArmModel",
     "ControlSettings",
     "DecoupledForm",
+    "Judging",
+    "Memory",
     "Metrics",
     "MonteCarloResult",
+    "Numerics",
     "PhysicalParams",
     "RolloutResult",
     "Scenario",
@@ -108,6 +126,7 @@ __all__ = [
     "SimulationResult",
     "Trajectory",
     "UncertaintySpec",
+    "Vehicle",
     "coriolis_term",
     "decoupled_accelerations",
     "decoupled_form",

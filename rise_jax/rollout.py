@@ -193,8 +193,9 @@ class SimSettings:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     def as_dict(self, without: tuple[str, ...] = ()) -> dict:
-        """Every field under its flat name, ``control`` as a dict of its own (the form
-        settings are written in), leaving out the groups named in ``without``."""
+        """Every field under its own name and ``control`` as a dict of its own (the layout of
+        ``dataclasses.asdict`` on one flat dataclass; a tuning run's fingerprint is made of
+        it), leaving out the groups named in ``without`` ("memory", ...)."""
         out = {}
         for name, group in self.groups().items():
             if name in without:

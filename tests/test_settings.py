@@ -105,3 +105,17 @@ def test_settings_are_a_static_argument_of_jit():
     scaled = jax.jit(lambda x, settings: x * settings.n_steps, static_argnums=1)
     assert float(scaled(1.0, SimSettings(duration=2.0))) == 2000.0
     assert float(scaled(1.0, SimSettings(numerics=Numerics(duration=2.0)))) == 2000.0
+
+
+def test_the_settings_block_of_a_summary_is_the_one_written_before_the_groups():
+    """summary.json's "settings" (rise_jax.montecarlo_report.settings_dict), pinned."""
+    from rise_jax.montecarlo_report import settings_dict
+
+    settings = SimSettings(numerics=Numerics(duration=0.3, dt=5e-4, control_every=2), vehicle=Vehicle(saturate=True),
+                           judging=Judging(final_window=0.1, max_position_error=math.inf),
+                           control=ControlSettings(filter_wn=80.0))  # fmt: skip
+    assert settings_dict(settings) == {
+        "duration_s": 0.3, "dt_s": 0.0005, "control_every": 2, "final_window_s": 0.1, "max_position_error_m": None,
+        "saturate": True, "control": {"dt": 0.001, "sign": "exact", "sign_eps": 0.01, "filter_wn": 80.0,
+                                      "filter_zeta": 1.0, "attitude_reference": "auto"},
+    }  # fmt: skip

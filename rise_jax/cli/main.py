@@ -35,6 +35,7 @@ import contextlib
 import ctypes
 import io
 import os
+import re
 import signal
 import sys
 import threading
@@ -198,10 +199,29 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             print(f"{prefix}: interrupted; files written so far are complete", file=sys.stderr)
             code = 130
+        except Exception as exc:
+            if not _out_of_memory(exc):
+                raise
+            print(f"{prefix}: error: {_out_of_memory(exc)}", file=sys.stderr)
+            code = 2
         finally:
             if owns_process and code in (130, 143):
                 _end_process(code)
     return code
+
+
+def _out_of_memory(exc: BaseException) -> str:
+    """The one-line message for XLA running out of memory ("" for any other error).
+
+    Matched by name, so that this module (and ``--help``) does not import JAX.
+    """
+    text = str(exc)
+    if type(exc).__name__ not in ("JaxRuntimeError", "XlaRuntimeError") or "RESOURCE_EXHAUSTED" not in text:
+        return ""
+    size = re.search(r"allocating (\d+) bytes", text)
+    need = f" (one buffer of {int(size.group(1)) / 2**30:.1f} GiB)" if size else ""
+    return (f"out of memory{need}; files written so far are complete. Use fewer draws (--draws, --chunk, "
+            "--heldout-draws), a shorter --duration, or for tune a larger --stability-every or a --checkpoint-every")
 
 
 def _end_process(code: int) -> None:

@@ -164,7 +164,7 @@ SEARCH_STARTS = {"rise_search.json": None, "dob.json": "dob_initial.json", "asmc
 SEARCH_FACTORS = (0.5, 1.0, 2.0, 4.0)
 
 
-TUNED_FILES = {"rise_tuned.json", "dob_tuned.json", "asmc_tuned.json"}  # tests/test_tuned_gains.py
+TUNED_FILES = {"rise_tuned.json", "dob_tuned.json", "asmc_tuned.json", "rise_lab_tuned.json"}  # test_tuned_gains.py
 
 
 def _shipped(filename):
@@ -184,7 +184,7 @@ def test_shipped_files_load_directly(no_warnings):
     assert set(DEFAULT_FILES.values()) | set(SEARCH_STARTS) | {"rise_hand_tuned.json"} | TUNED_FILES == set(files)
     for filename in files:
         raw, (name, gains) = _shipped(filename)
-        assert name == raw["controller"] and set(gains) == set(raw) - {"controller"}
+        assert name == raw["controller"] and set(gains) == set(raw) - {"controller", "control"}
         for k, v in gains.items():
             np.testing.assert_array_equal(np.asarray(v), np.asarray(raw[k], dtype=np.float64), err_msg=f"{filename} {k}")
     for controller, filename in DEFAULT_FILES.items():

@@ -1,4 +1,5 @@
-"""The shipped tuned gains (rise_tuned.json, dob_tuned.json, asmc_tuned.json).
+"""The shipped tuned gains (rise_tuned.json, dob_tuned.json, asmc_tuned.json, and
+rise_lab_tuned.json for the lab vehicle).
 
 They were produced by ``python -m experiments.tuning_headline`` (docs/results.md). The
 fast checks: each file loads, stays inside the control-rate limit on draws it was not
@@ -15,7 +16,10 @@ import pytest
 
 import rise_jax
 from rise_jax.control_rate import make_rate_factors
-from rise_jax.gains import load_gains, theorem2_violations
+from rise_jax.controllers import ControlSettings
+from rise_jax.gains import load_gains, load_gains_control, theorem2_violations
+from rise_jax.loop.realism import load_realism
+from rise_jax.montecarlo import run_montecarlo
 from rise_jax.references import Scenario, paper_scenario
 from rise_jax.rollout import OK, SimSettings, make_rollout
 from rise_jax.uncertainty import UncertaintySpec, sample_draws
@@ -80,3 +84,26 @@ def test_rise_tuned_is_twenty_times_below_table_i_at_full_horizon():
     assert np.all(np.asarray(tuned.status) == OK)
     final = lambda m: np.median(np.linalg.norm(np.asarray(m.final_rms_com_estimate_error), axis=1))  # noqa: E731
     assert final(tuned) * 20 <= final(table), (final(tuned), final(table))
+
+
+def test_rise_lab_tuned_flies_the_lab_vehicle_with_the_filter_it_carries():
+    """rise_lab_tuned.json keeps Theorem 2, carries its 20 rad/s filtered attitude reference,
+    and flies 4 lab draws (per-body +-30 %, 3 s, exact sign) where Table I with the default
+    filter fails on every one. The 3000-draw certificate is in docs/results.md."""
+    path = GAINS_DIR / "rise_lab_tuned.json"
+    gains = {k: jnp.asarray(v) for k, v in load_gains(path, 2, "rise", warn=False)[1].items()}
+    assert theorem2_violations("rise", {k: np.asarray(v) for k, v in gains.items()}, 2) == []
+    control = load_gains_control(path)
+    assert control == {"filter_wn": 20.0, "attitude_reference": "filtered"}
+    model, nominal = rise_jax.paper_model()
+    key = jax.random.PRNGKey(5)
+
+    def statuses(gains, control_settings):
+        settings = SimSettings(duration=3.0, saturate=True, record=False, realism=load_realism("lab"),
+                               control=control_settings)  # fmt: skip
+        result = run_montecarlo(model, "rise", nominal, gains, paper_scenario(2), UncertaintySpec(), key, 4, settings,
+                                chunk=4)  # fmt: skip
+        return np.asarray(result.metrics.status)
+
+    assert np.all(statuses(gains, ControlSettings(**control)) == OK)
+    assert np.all(statuses(rise_jax.default_gains("rise"), ControlSettings()) != OK)

@@ -8,7 +8,7 @@
 (c) ours: closed-loop RISE Monte Carlo steps/s = steps x draws / wall time (compile
     excluded, reported separately), per batch size and dtype;
     (b) and (c) run on one JAX device and, where the batch divides, with the batch split
-    over one device per core (rise_jax.devices), as ``rise-jax montecarlo`` runs it;
+    over one device per core (rise_jax.batch.devices), as ``rise-jax montecarlo`` runs it;
 (d) ours: value_and_grad of the tuning batch loss (tuning.loss, smooth sign) against the
     same batch's forward evaluation, with XLA's temporary-buffer size of each program, for
     three checkpointing variants (``GRADIENT_VARIANTS``);
@@ -32,18 +32,18 @@ import jax.numpy as jnp
 import numpy as np
 
 import rise_jax
+from rise_jax.batch.devices import host_core_count, shard_draws, use_cpu_cores
+from rise_jax.batch.uncertainty import UncertaintySpec, make_batch_sampler, scale_params
 from rise_jax.cli.common import positive_float, positive_int
 from rise_jax.cli.main import Parser
 from rise_jax.controllers import ControlSettings
-from rise_jax.devices import host_core_count, shard_draws, use_cpu_cores
-from rise_jax.dynamics import forward_dynamics
-from rise_jax.gains import default_gains
+from rise_jax.controllers.gains import default_gains
+from rise_jax.files.output_files import FolderError, OutputFolder, write_json
 from rise_jax.loop.realism import IDEAL, load_realism
-from rise_jax.mjcf import lift_zero_moments, to_mjcf
-from rise_jax.output_files import FolderError, OutputFolder, write_json
-from rise_jax.references import paper_scenario
-from rise_jax.rollout import SimSettings, make_rollout
-from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler, scale_params
+from rise_jax.loop.rollout import SimSettings, make_rollout
+from rise_jax.physics.dynamics import forward_dynamics
+from rise_jax.robot.mjcf import lift_zero_moments, to_mjcf
+from rise_jax.scenarios.references import paper_scenario
 from tuning.loss import LossConfig, make_batch_evaluation, make_batch_loss
 from tuning.parametrize import GainParametrization
 
@@ -286,7 +286,7 @@ def run(args) -> dict:
             params = jax.vmap(lambda f: scale_params(nom, f))(factors)
             q0 = jnp.zeros((batch, model.n_dof), dtype)
             # One device (as XLA:CPU runs a program: ~1 core), then the draw axis split over
-            # every device (one per core, rise_jax.devices) as the Monte Carlo runs it.
+            # every device (one per core, rise_jax.batch.devices) as the Monte Carlo runs it.
             placements = [(1, q0, params)]
             if n_devices > 1 and batch % n_devices == 0:
                 placements.append((n_devices, shard_draws(q0), shard_draws(params)))

@@ -9,7 +9,7 @@ Rows:
   batched or differentiated), the model is static. Compile time (trace + XLA compile)
   is reported separately and excluded from the rate. Every call is followed by
   ``block_until_ready``.
-* ``mujoco``: ``mujoco.mj_forward`` on the MJCF of the same model (``rise_jax.mjcf``,
+* ``mujoco``: ``mujoco.mj_forward`` on the MJCF of the same model (``rise_jax.robot.mjcf``,
   zero principal moments lifted as in the tests), single thread, float64, in a Python loop:
   once writing a preset state (qpos, qvel, qfrc_applied) before every call, once with
   the calls alone. mj_forward also computes things we do not (positions of every frame,
@@ -65,7 +65,7 @@ def main(argv=None):
     import numpy as np
 
     import rise_jax
-    from rise_jax import mjcf
+    from rise_jax.robot import mjcf
 
     if args.model == "paper":
         model, params = rise_jax.paper_model()

@@ -8,14 +8,14 @@ For each gain file and each of the first ``--draws`` per-body uniform +-30 % dra
 (scenario 2, the training draws of ``rise-jax tune`` at seed 0, iteration 0) it writes
 to ``chatter.json`` and prints:
 
-* the control-rate factors c_j (rise_jax.control_rate) at t = 0;
+* the control-rate factors c_j (rise_jax.analysis.control_rate) at t = 0;
 * the largest Lyapunov exponent of the closed loop's one-step map over ``--duration``
   (the state: plant q, q', and the controller's state; QR re-orthonormalisation of the
   product of one-step Jacobians, ``jax.jacrev`` of one control period);
 * the norm of the tuning loss's gradient on that draw (smooth sign, ``--eps``).
 
 The one-step map integrates the plant with textbook RK4 from
-``rise_jax.dynamics.plant_accelerations`` -- the rollout's own dynamics -- and holds
+``rise_jax.physics.dynamics.plant_accelerations`` -- the rollout's own dynamics -- and holds
 the controller's input over the period (``--dt``, one plant step per period).
 """
 
@@ -32,8 +32,8 @@ import numpy as np
 
 def one_step_map(model, controller, gains, nominal, true_params, scenario, dt, lower, upper):
     """(x0, step): the closed loop's state vector at t = 0 and its map x_k -> x_{k+1}."""
-    from rise_jax.dynamics import plant_accelerations
-    from rise_jax.rollout import initial_state
+    from rise_jax.loop.rollout import initial_state
+    from rise_jax.physics.dynamics import plant_accelerations
 
     n = model.n_dof
     q0, qd0 = initial_state(model, true_params, scenario)
@@ -92,13 +92,13 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
-    from rise_jax.control_rate import coordinate_names, make_rate_factors
+    from rise_jax.analysis.control_rate import coordinate_names, make_rate_factors
+    from rise_jax.batch.uncertainty import UncertaintySpec
     from rise_jax.controllers import ControlSettings, make_controller
-    from rise_jax.gains import load_gains
-    from rise_jax.model import paper_model
-    from rise_jax.references import paper_scenario
-    from rise_jax.rollout import SimSettings
-    from rise_jax.uncertainty import UncertaintySpec
+    from rise_jax.controllers.gains import load_gains
+    from rise_jax.loop.rollout import SimSettings
+    from rise_jax.robot.model import paper_model
+    from rise_jax.scenarios.references import paper_scenario
     from tuning.loss import LossConfig
     from tuning.optimize import Problem, TuneConfig, Tuner
     from tuning.parametrize import GainParametrization

@@ -63,7 +63,7 @@ def evaluate(tuner, gains) -> dict:
 
 
 def run_one(scenario_name: str, controller: str, args, out: Path) -> dict:
-    from rise_jax.gains import save_gains
+    from rise_jax.controllers.gains import save_gains
     from tuning.optimize import RunFiles, TuneConfig, Tuner, run_tuning
     from tuning.parametrize import GainParametrization
 
@@ -190,7 +190,7 @@ def plot(summaries, png: Path) -> None:
 
 
 def main(argv=None) -> int:
-    from rise_jax.devices import use_cpu_cores
+    from rise_jax.batch.devices import use_cpu_cores
 
     use_cpu_cores()  # one JAX device per core; before any JAX work
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])

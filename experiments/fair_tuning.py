@@ -53,8 +53,8 @@ import numpy as np
 
 from experiments.plotting import plt
 from experiments.tuning_comparison import _fmt, build_problem, log, prepare_output
-from rise_jax.devices import use_cpu_cores
-from rise_jax.gains import load_gains
+from rise_jax.batch.devices import use_cpu_cores
+from rise_jax.controllers.gains import load_gains
 from tuning.optimize import RunFiles, TuneConfig, Tuner, cma_default_popsize, run_tuning
 from tuning.parametrize import GainParametrization
 from tuning.tuner import SELECTION_STREAM

@@ -34,7 +34,7 @@ def cost_of(metrics) -> np.ndarray:
 
 
 def main(argv=None) -> int:
-    from rise_jax.devices import use_cpu_cores
+    from rise_jax.batch.devices import use_cpu_cores
 
     use_cpu_cores()  # one JAX device per core; before any JAX work
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -50,10 +50,10 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
 
     import rise_jax
-    from rise_jax.gains import default_gains, load_gains, save_gains
-    from rise_jax.references import paper_scenario
-    from rise_jax.rollout import OK, SimSettings, make_rollout
-    from rise_jax.uncertainty import scale_params
+    from rise_jax.batch.uncertainty import scale_params
+    from rise_jax.controllers.gains import default_gains, load_gains, save_gains
+    from rise_jax.loop.rollout import OK, SimSettings, make_rollout
+    from rise_jax.scenarios.references import paper_scenario
 
     model, nominal = rise_jax.paper_model()
     true = scale_params(nominal, 1.3)

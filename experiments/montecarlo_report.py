@@ -122,7 +122,7 @@ def report_markdown(summary: dict, precision: dict | None, args, total_wall: flo
 
 
 def main(argv=None) -> int:
-    from rise_jax.devices import use_cpu_cores
+    from rise_jax.batch.devices import use_cpu_cores
 
     use_cpu_cores()  # one JAX device per core; before any JAX work
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -11,7 +11,7 @@ Writes into DIR:
   fig2_scenario1_errors.png, fig3_scenario2_errors.png  -- e_p (CoM) and e_phi vs time
   fig4_trajectories.png                                   -- x-y path of the CoM
   metrics_table.md, metrics_table.csv                     -- one row per (scenario, run)
-  metrics.json                                            -- rise_jax.metrics.rollout_dict per run, keyed "scenario2/rise"
+  metrics.json                                            -- rise_jax.loop.metrics.rollout_dict per run, keyed "scenario2/rise"
 
 Each controller's rollout is jitted once and reused for both scenarios (and for every
 extra RISE gain set): the scenario and the gains are pytree arguments of the same shape.
@@ -49,7 +49,7 @@ class RunSpec:
 class RunResult:
     scenario: int
     spec: RunSpec
-    metrics: dict  # rise_jax.metrics.rollout_dict
+    metrics: dict  # rise_jax.loop.metrics.rollout_dict
     trajectory: object  # Trajectory of numpy arrays, cut at the failure step
     wall_s: float
 
@@ -74,7 +74,7 @@ def parse_args(argv=None):
         help="extra RISE gains file to compare (repeatable); labelled 'RISE (<file stem>)'",
     )
     args = parser.parse_args(argv)
-    from rise_jax.gains import CONTROLLERS
+    from rise_jax.controllers.gains import CONTROLLERS
 
     names = [c.strip().lower() for c in args.controllers.split(",") if c.strip()]
     unknown = [c for c in names if c not in CONTROLLERS]
@@ -93,7 +93,7 @@ def parse_args(argv=None):
 
 def build_specs(controllers, rise_gain_files, n_joints, error=None) -> list[RunSpec]:
     from experiments.plotting import controller_style, extra_style
-    from rise_jax.gains import GainsError, default_gains, load_gains
+    from rise_jax.controllers.gains import GainsError, default_gains, load_gains
 
     specs = [
         RunSpec(c, DISPLAY_NAMES.get(c, c.upper()), c, default_gains(c, n_joints), controller_style(c)) for c in controllers
@@ -120,9 +120,9 @@ def run_all(specs, settings, model, true_params, nominal_params, n_joints, log=p
     """Every spec on both scenarios; one jit per controller, shared by scenarios and gain sets."""
     import jax
 
-    from rise_jax.references import paper_scenario
-    from rise_jax.metrics import rollout_dict
-    from rise_jax.rollout import OK, make_rollout
+    from rise_jax.scenarios.references import paper_scenario
+    from rise_jax.loop.metrics import rollout_dict
+    from rise_jax.loop.rollout import OK, make_rollout
 
     compiled = {}
     results = []
@@ -318,7 +318,7 @@ def write_tables(results, out: Path, settings, n_joints) -> str:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from rise_jax.devices import use_cpu_cores
+    from rise_jax.batch.devices import use_cpu_cores
 
     use_cpu_cores()  # one JAX device per core; before any JAX work
     import jax
@@ -326,8 +326,8 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)
 
     import rise_jax
-    from rise_jax.rollout import SimSettings
-    from rise_jax.uncertainty import scale_params
+    from rise_jax.loop.rollout import SimSettings
+    from rise_jax.batch.uncertainty import scale_params
 
     try:
         settings = SimSettings(duration=args.duration, dt=args.dt)

@@ -42,13 +42,13 @@ def profile(batch: int, dtype_name: str, length: int) -> list[dict]:
     import jax.numpy as jnp
 
     import rise_jax
+    from rise_jax.batch.uncertainty import scale_params
     from rise_jax.controllers import ControlSettings, make_controller
-    from rise_jax.decoupled import decoupled_form
-    from rise_jax.dynamics import forward_dynamics
-    from rise_jax.gains import default_gains
-    from rise_jax.references import paper_scenario
-    from rise_jax.rollout import SimSettings, initial_state, make_rollout
-    from rise_jax.uncertainty import scale_params
+    from rise_jax.controllers.gains import default_gains
+    from rise_jax.loop.rollout import SimSettings, initial_state, make_rollout
+    from rise_jax.physics.decoupled import decoupled_form
+    from rise_jax.physics.dynamics import forward_dynamics
+    from rise_jax.scenarios.references import paper_scenario
 
     dtype = jnp.dtype(dtype_name)
     model, nominal = rise_jax.paper_model()

@@ -1,6 +1,6 @@
 """Does the sampled loop's growth rate predict the flight? Gain sets on the paper's vehicle
 under hexarotor motor lags and the shipped profiles: the growth rate of the closed loop's
-slowest mode at t = 0 (rise_jax.sampled_loop) beside the outcome of the rollout.
+slowest mode at t = 0 (rise_jax.analysis.sampled_loop) beside the outcome of the rollout.
 
     python -m experiments.sampled_loop_table --out results/sampled_loop
 
@@ -17,12 +17,12 @@ from pathlib import Path
 
 import jax
 
-from rise_jax.gains import load_gains
+from rise_jax.analysis.sampled_loop import make_loop_spectrum
+from rise_jax.controllers.gains import load_gains
 from rise_jax.loop.realism import Realism, load_realism
-from rise_jax.model import paper_model
-from rise_jax.references import paper_scenario
-from rise_jax.rollout import STATUS_NAMES, SimSettings, make_rollout
-from rise_jax.sampled_loop import make_loop_spectrum
+from rise_jax.loop.rollout import STATUS_NAMES, SimSettings, make_rollout
+from rise_jax.robot.model import paper_model
+from rise_jax.scenarios.references import paper_scenario
 
 GAINS = {
     "Table I": "rise_jax/data/gains/rise_table1.json",

@@ -25,7 +25,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rise_jax.gains import load_gains, save_gains
+from rise_jax.controllers.gains import load_gains, save_gains
 
 FLOOR = 1e-3  # K must stay positive (validate_gains); where K + rho would go below rho, K is this
 

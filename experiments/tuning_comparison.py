@@ -46,12 +46,12 @@ def build_problem(scenario_name: str, controller: str, duration: float, eps: flo
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    from rise_jax.batch.uncertainty import UncertaintySpec
     from rise_jax.controllers import ControlSettings
-    from rise_jax.gains import default_gains
-    from rise_jax.model import paper_model
-    from rise_jax.references import paper_scenario
-    from rise_jax.rollout import SimSettings
-    from rise_jax.uncertainty import UncertaintySpec
+    from rise_jax.controllers.gains import default_gains
+    from rise_jax.loop.rollout import SimSettings
+    from rise_jax.robot.model import paper_model
+    from rise_jax.scenarios.references import paper_scenario
     from tuning.loss import LossConfig
     from tuning.optimize import Problem
 
@@ -59,7 +59,7 @@ def build_problem(scenario_name: str, controller: str, duration: float, eps: flo
     if scenario_name in ("1", "2"):
         scenario = paper_scenario(int(scenario_name), model.n_joints)
     else:
-        from rise_jax.scenario_file import SHIPPED_SCENARIOS, load_scenario, shipped_scenario
+        from rise_jax.scenarios.scenario_file import SHIPPED_SCENARIOS, load_scenario, shipped_scenario
 
         path = shipped_scenario(scenario_name) if Path(scenario_name).stem in SHIPPED_SCENARIOS else Path(scenario_name)
         scenario, _ = load_scenario(path, model.n_joints)
@@ -97,7 +97,7 @@ def first_rollouts_below(history, threshold):
 
 
 def run_method(tuner, base_config, method, initial, out: Path, scenario_name: str):
-    from rise_jax.gains import save_gains
+    from rise_jax.controllers.gains import save_gains
     from tuning.optimize import RunFiles, run_tuning
 
     tuner = tuner.with_config(method=method)  # shares the compiled loss and evaluation
@@ -262,7 +262,7 @@ def prepare_output(args) -> Path:
 
 
 def main(argv=None) -> int:
-    from rise_jax.devices import use_cpu_cores
+    from rise_jax.batch.devices import use_cpu_cores
 
     use_cpu_cores()  # one JAX device per core; before any JAX work
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])

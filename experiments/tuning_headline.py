@@ -151,11 +151,11 @@ def family_report(gains_path: str, draws: int, done: Path) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from rise_jax.gains import load_gains
-    from rise_jax.model import paper_model
-    from rise_jax.references import paper_scenario
-    from rise_jax.rollout import SimSettings
-    from rise_jax.scenario_family import default_family
+    from rise_jax.controllers.gains import load_gains
+    from rise_jax.loop.rollout import SimSettings
+    from rise_jax.robot.model import paper_model
+    from rise_jax.scenarios.references import paper_scenario
+    from rise_jax.scenarios.scenario_family import default_family
     from tuning.optimize import Problem, TuneConfig, Tuner
     from tuning.parametrize import GainParametrization
 

@@ -62,11 +62,11 @@ def measure(draws: int, duration: float, checkpoint_every: int) -> dict:
 
     jax.config.update("jax_enable_x64", True)
     import rise_jax
+    from rise_jax.batch.uncertainty import UncertaintySpec
     from rise_jax.controllers import ControlSettings
-    from rise_jax.gains import default_gains
-    from rise_jax.references import paper_scenario
-    from rise_jax.rollout import SimSettings
-    from rise_jax.uncertainty import UncertaintySpec
+    from rise_jax.controllers.gains import default_gains
+    from rise_jax.loop.rollout import SimSettings
+    from rise_jax.scenarios.references import paper_scenario
     from tuning.loss import LossConfig
     from tuning.optimize import Problem, TuneConfig, Tuner
     from tuning.parametrize import GainParametrization

@@ -23,26 +23,13 @@ import importlib.util
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from rise_jax.batch.montecarlo import MonteCarloResult, run_montecarlo
+    from rise_jax.batch.uncertainty import UncertaintySpec, sample_draws, scale_params
     from rise_jax.controllers import ControlSettings, make_controller
-    from rise_jax.decoupled import DecoupledForm, decoupled_accelerations, decoupled_form, split_disturbance
-    from rise_jax.dynamics import (
-        coriolis_term,
-        energy,
-        forward_dynamics,
-        gravity_vector,
-        input_matrix,
-        inverse_dynamics,
-        mass_matrix,
-    )
-    from rise_jax.gains import default_gains, load_gains, save_gains
-    from rise_jax.inverse_kinematics import end_effector_scenario
-    from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix, system_com, tool_position
-    from rise_jax.metrics import rollout_dict
-    from rise_jax.model import ArmModel, PhysicalParams, load_model, paper_model
-    from rise_jax.montecarlo import MonteCarloResult, run_montecarlo
-    from rise_jax.problem import load_problem
-    from rise_jax.references import Scenario, paper_scenario
-    from rise_jax.rollout import (
+    from rise_jax.controllers.gains import default_gains, load_gains, save_gains
+    from rise_jax.loop.metrics import rollout_dict
+    from rise_jax.loop.problem import load_problem
+    from rise_jax.loop.rollout import (
         STATUS_NAMES,
         Judging,
         Memory,
@@ -54,59 +41,72 @@ if TYPE_CHECKING:
         Vehicle,
         make_rollout,
     )
-    from rise_jax.scenario_file import load_scenario
+    from rise_jax.physics.decoupled import DecoupledForm, decoupled_accelerations, decoupled_form, split_disturbance
+    from rise_jax.physics.dynamics import (
+        coriolis_term,
+        energy,
+        forward_dynamics,
+        gravity_vector,
+        input_matrix,
+        inverse_dynamics,
+        mass_matrix,
+    )
+    from rise_jax.physics.kinematics import euler_rate_matrix, euler_zyx_matrix, system_com, tool_position
+    from rise_jax.robot.model import ArmModel, PhysicalParams, load_model, paper_model
+    from rise_jax.scenarios.inverse_kinematics import end_effector_scenario
+    from rise_jax.scenarios.references import Scenario, paper_scenario
+    from rise_jax.scenarios.scenario_file import load_scenario
     from rise_jax.simulation import SimulationResult, simulate
-    from rise_jax.uncertainty import UncertaintySpec, sample_draws, scale_params
 
 # public name -> the module that defines it
 _WHERE = {
-    "ArmModel": "rise_jax.model",
+    "ArmModel": "rise_jax.robot.model",
     "ControlSettings": "rise_jax.controllers",
-    "DecoupledForm": "rise_jax.decoupled",
-    "Judging": "rise_jax.rollout",
-    "Memory": "rise_jax.rollout",
-    "Metrics": "rise_jax.rollout",
-    "MonteCarloResult": "rise_jax.montecarlo",
-    "Numerics": "rise_jax.rollout",
-    "PhysicalParams": "rise_jax.model",
-    "RolloutResult": "rise_jax.rollout",
-    "STATUS_NAMES": "rise_jax.rollout",
-    "Scenario": "rise_jax.references",
-    "SimSettings": "rise_jax.rollout",
+    "DecoupledForm": "rise_jax.physics.decoupled",
+    "Judging": "rise_jax.loop.rollout",
+    "Memory": "rise_jax.loop.rollout",
+    "Metrics": "rise_jax.loop.rollout",
+    "MonteCarloResult": "rise_jax.batch.montecarlo",
+    "Numerics": "rise_jax.loop.rollout",
+    "PhysicalParams": "rise_jax.robot.model",
+    "RolloutResult": "rise_jax.loop.rollout",
+    "STATUS_NAMES": "rise_jax.loop.rollout",
+    "Scenario": "rise_jax.scenarios.references",
+    "SimSettings": "rise_jax.loop.rollout",
     "SimulationResult": "rise_jax.simulation",
-    "Trajectory": "rise_jax.rollout",
-    "UncertaintySpec": "rise_jax.uncertainty",
-    "Vehicle": "rise_jax.rollout",
-    "coriolis_term": "rise_jax.dynamics",
-    "decoupled_accelerations": "rise_jax.decoupled",
-    "decoupled_form": "rise_jax.decoupled",
-    "default_gains": "rise_jax.gains",
-    "end_effector_scenario": "rise_jax.inverse_kinematics",
-    "energy": "rise_jax.dynamics",
-    "euler_rate_matrix": "rise_jax.kinematics",
-    "euler_zyx_matrix": "rise_jax.kinematics",
-    "forward_dynamics": "rise_jax.dynamics",
-    "gravity_vector": "rise_jax.dynamics",
-    "input_matrix": "rise_jax.dynamics",
-    "inverse_dynamics": "rise_jax.dynamics",
-    "load_gains": "rise_jax.gains",
-    "load_model": "rise_jax.model",
-    "load_problem": "rise_jax.problem",
-    "load_scenario": "rise_jax.scenario_file",
+    "Trajectory": "rise_jax.loop.rollout",
+    "UncertaintySpec": "rise_jax.batch.uncertainty",
+    "Vehicle": "rise_jax.loop.rollout",
+    "coriolis_term": "rise_jax.physics.dynamics",
+    "decoupled_accelerations": "rise_jax.physics.decoupled",
+    "decoupled_form": "rise_jax.physics.decoupled",
+    "default_gains": "rise_jax.controllers.gains",
+    "end_effector_scenario": "rise_jax.scenarios.inverse_kinematics",
+    "energy": "rise_jax.physics.dynamics",
+    "euler_rate_matrix": "rise_jax.physics.kinematics",
+    "euler_zyx_matrix": "rise_jax.physics.kinematics",
+    "forward_dynamics": "rise_jax.physics.dynamics",
+    "gravity_vector": "rise_jax.physics.dynamics",
+    "input_matrix": "rise_jax.physics.dynamics",
+    "inverse_dynamics": "rise_jax.physics.dynamics",
+    "load_gains": "rise_jax.controllers.gains",
+    "load_model": "rise_jax.robot.model",
+    "load_problem": "rise_jax.loop.problem",
+    "load_scenario": "rise_jax.scenarios.scenario_file",
     "make_controller": "rise_jax.controllers",
-    "make_rollout": "rise_jax.rollout",
-    "mass_matrix": "rise_jax.dynamics",
-    "paper_model": "rise_jax.model",
-    "paper_scenario": "rise_jax.references",
-    "rollout_dict": "rise_jax.metrics",
-    "run_montecarlo": "rise_jax.montecarlo",
-    "sample_draws": "rise_jax.uncertainty",
-    "save_gains": "rise_jax.gains",
-    "scale_params": "rise_jax.uncertainty",
+    "make_rollout": "rise_jax.loop.rollout",
+    "mass_matrix": "rise_jax.physics.dynamics",
+    "paper_model": "rise_jax.robot.model",
+    "paper_scenario": "rise_jax.scenarios.references",
+    "rollout_dict": "rise_jax.loop.metrics",
+    "run_montecarlo": "rise_jax.batch.montecarlo",
+    "sample_draws": "rise_jax.batch.uncertainty",
+    "save_gains": "rise_jax.controllers.gains",
+    "scale_params": "rise_jax.batch.uncertainty",
     "simulate": "rise_jax.simulation",
-    "split_disturbance": "rise_jax.decoupled",
-    "system_com": "rise_jax.kinematics",
-    "tool_position": "rise_jax.kinematics",
+    "split_disturbance": "rise_jax.physics.decoupled",
+    "system_com": "rise_jax.physics.kinematics",
+    "tool_position": "rise_jax.physics.kinematics",
 }
 
 __all__ = [
@@ -161,7 +161,7 @@ __all__ = [
 
 
 def __getattr__(name: str):
-    """A public name (loaded from its module), or a submodule (``rise_jax.kinematics``)."""
+    """A public name (loaded from its module), or a submodule (``rise_jax.physics``)."""
     module = _WHERE.get(name)
     if module is not None:
         value = getattr(importlib.import_module(module), name)

@@ -12,15 +12,15 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rise_jax.animation import animate
+from rise_jax.batch.uncertainty import scale_params
 from rise_jax.controllers import ControlSettings
-from rise_jax.gains import load_gains_control
+from rise_jax.controllers.gains import load_gains_control
+from rise_jax.loop.metrics import rollout_dict
+from rise_jax.loop.problem import load_problem, resolve_gains
 from rise_jax.loop.realism import Realism, load_realism
-from rise_jax.metrics import rollout_dict
-from rise_jax.plots import plot_tracking_errors
-from rise_jax.problem import load_problem, resolve_gains
-from rise_jax.rollout import Metrics, SimSettings, Trajectory, make_rollout
-from rise_jax.uncertainty import scale_params
+from rise_jax.loop.rollout import Metrics, SimSettings, Trajectory, make_rollout
+from rise_jax.reports.animation import animate
+from rise_jax.reports.plots import plot_tracking_errors
 
 
 @dataclass(frozen=True)
@@ -29,12 +29,12 @@ class SimulationResult:
 
     Attributes:
         metrics: the metrics.json dict (status as text, units in the keys).
-        raw_metrics: the same as arrays (:class:`rise_jax.rollout.Metrics`).
-        trajectory: per-control-step signals (:class:`rise_jax.rollout.Trajectory`), numpy.
+        raw_metrics: the same as arrays (:class:`rise_jax.loop.rollout.Metrics`).
+        trajectory: per-control-step signals (:class:`rise_jax.loop.rollout.Trajectory`), numpy.
         controller: the controller's name.
         settings: the rollout settings used.
-        model, nominal: the :class:`rise_jax.model.ArmModel` and nominal
-            :class:`rise_jax.model.PhysicalParams` simulated (for :meth:`animate`).
+        model, nominal: the :class:`rise_jax.robot.model.ArmModel` and nominal
+            :class:`rise_jax.robot.model.PhysicalParams` simulated (for :meth:`animate`).
     """
 
     metrics: dict
@@ -53,11 +53,11 @@ class SimulationResult:
     def animate(self, path="flight.gif", fps: float = 20.0, speed: float = 1.0, **options) -> Path:
         """A 3-D animation of the flight, a GIF or an MP4 by the suffix of ``path``; returns the path.
 
-        :func:`rise_jax.animation.animate` with this result's model; ``options`` are its
+        :func:`rise_jax.reports.animation.animate` with this result's model; ``options`` are its
         keywords (start, end, rotors, metrics, title, figsize, dpi).
         """
         if self.model is None:
-            raise ValueError("this result has no model; use rise_jax.animation.animate(result, model, params, path)")
+            raise ValueError("this result has no model; use rise_jax.reports.animation.animate(result, model, params, path)")
         return animate(self, self.model, self.nominal, path, fps=fps, speed=speed, **options)
 
 

@@ -8,7 +8,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 # Initialise the backends now, with JAX's default single CPU device, so a test that calls
-# a CLI's main() in-process (which asks for one device per core, rise_jax.devices) cannot
+# a CLI's main() in-process (which asks for one device per core, rise_jax.batch.devices) cannot
 # change the device count for the tests after it. The sharded path is tested in a
 # subprocess with two devices (test_montecarlo).
 jax.devices()

@@ -1,6 +1,6 @@
 """Independent references for rollout tests: a textbook RK4 step and metrics from a record.
 
-Written out here, not imported from rise_jax.rollout, so a test that compares the rollout
+Written out here, not imported from rise_jax.loop.rollout, so a test that compares the rollout
 with them checks the rollout's integration, zero-order hold and metric bookkeeping.
 """
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rise_jax.loop.allocation import allocate, allocates_exactly, body_wrench, delivered
-from rise_jax.loop.rotors import HOVER_THRUST, ROTOR_PRESETS, rotor_preset
+from rise_jax.robot.rotors import HOVER_THRUST, ROTOR_PRESETS, rotor_preset
 
 PRESETS = [rotor_preset(name) for name in ROTOR_PRESETS]
 IDS = list(ROTOR_PRESETS)

@@ -9,8 +9,8 @@ from cli_helpers import run_cli
 from PIL import Image
 
 import rise_jax
-from rise_jax.animation import TOOL_COLOUR, animate, check_video_path, frame_indices, save_frame
 from rise_jax.cli.main import main
+from rise_jax.reports.animation import TOOL_COLOUR, animate, check_video_path, frame_indices, save_frame
 
 TOOL_RGB = np.array([int(TOOL_COLOUR[i : i + 2], 16) for i in (1, 3, 5)])
 
@@ -75,7 +75,7 @@ def test_still_png_and_trajectory_file(flight, paper, tmp_path):
 def test_rotors_and_failure_caption(paper, tmp_path):
     """A hexarotor profile's rotors are drawn with thrust bars; the caption gives the status
     from the failure time on."""
-    from rise_jax.animation import _scene
+    from rise_jax.reports.animation import _scene
 
     model, params = paper
     result = rise_jax.simulate(duration=0.05, realism="lab")

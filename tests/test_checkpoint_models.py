@@ -7,10 +7,10 @@ from pathlib import Path
 
 import rise_jax
 from rise_jax.controllers import ControlSettings
-from rise_jax.gains import default_gains
+from rise_jax.controllers.gains import default_gains
 from rise_jax.loop.realism import Realism
-from rise_jax.references import paper_scenario
-from rise_jax.rollout import Judging, Memory, Numerics, SimSettings, Vehicle
+from rise_jax.loop.rollout import Judging, Memory, Numerics, SimSettings, Vehicle
+from rise_jax.scenarios.references import paper_scenario
 from tuning.checkpoint import _hash_leaves, _model_leaves, run_fingerprint
 from tuning.loss import LossConfig
 from tuning.parametrize import GainParametrization

@@ -16,7 +16,7 @@ from cli_helpers import run_cli, write_file
 
 import rise_jax
 from rise_jax.cli.main import main
-from rise_jax.output_files import LOCK_NAME, RUN_MARKER
+from rise_jax.files.output_files import LOCK_NAME, RUN_MARKER
 
 DATA = Path(__file__).parent / "data"
 ENTRY = Path(sys.executable).with_name("rise-jax")
@@ -217,7 +217,7 @@ def test_second_run_into_a_locked_folder_exits_2_naming_the_pid(tmp_path, capsys
 
 def test_empty_cpu_devices_variable_means_the_default():
     """RISE_JAX_CPU_DEVICES= (set but empty) means one device per core; garbage is an error."""
-    code = "from rise_jax.devices import host_core_count, use_cpu_cores; print(use_cpu_cores(), host_core_count())"
+    code = "from rise_jax.batch.devices import host_core_count, use_cpu_cores; print(use_cpu_cores(), host_core_count())"
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           env=dict(env, RISE_JAX_CPU_DEVICES=""))  # fmt: skip

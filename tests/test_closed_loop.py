@@ -9,10 +9,10 @@ import pytest
 
 import rise_jax
 from rise_jax.controllers import ControlSettings, attitude_from_virtual_input, make_controller
-from rise_jax.gains import default_gains, load_gains
-from rise_jax.references import paper_scenario, sinusoids
-from rise_jax.rollout import OK, STATUS_NAMES, SimSettings, initial_state, make_rollout
-from rise_jax.uncertainty import scale_params
+from rise_jax.controllers.gains import default_gains, load_gains
+from rise_jax.scenarios.references import paper_scenario, sinusoids
+from rise_jax.loop.rollout import OK, STATUS_NAMES, SimSettings, initial_state, make_rollout
+from rise_jax.batch.uncertainty import scale_params
 from rollout_helpers import recorded_errors, rms, row_stepper
 
 

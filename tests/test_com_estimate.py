@@ -5,12 +5,12 @@ import jax
 import numpy as np
 import pytest
 
-from rise_jax.gains import default_gains
-from rise_jax.kinematics import system_com
-from rise_jax.metrics import rollout_dict
-from rise_jax.references import paper_scenario
-from rise_jax.rollout import SimSettings, make_rollout
-from rise_jax.uncertainty import UncertaintySpec, sample_draws
+from rise_jax.batch.uncertainty import UncertaintySpec, sample_draws
+from rise_jax.controllers.gains import default_gains
+from rise_jax.loop.metrics import rollout_dict
+from rise_jax.loop.rollout import SimSettings, make_rollout
+from rise_jax.physics.kinematics import system_com
+from rise_jax.scenarios.references import paper_scenario
 from tuning.loss import LossConfig, draw_cost
 
 SETTINGS = SimSettings(duration=0.4, final_window=0.2)

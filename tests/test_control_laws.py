@@ -19,9 +19,9 @@ import pytest
 
 import rise_jax
 from rise_jax.controllers import ControlSettings, make_controller, make_sign
-from rise_jax.decoupled import decoupled_form
-from rise_jax.gains import GAIN_SPECS, default_gains
-from rise_jax.references import paper_scenario
+from rise_jax.controllers.gains import GAIN_SPECS, default_gains
+from rise_jax.physics.decoupled import decoupled_form
+from rise_jax.scenarios.references import paper_scenario
 
 DT = 2e-3  # s, control period
 T0 = 0.3  # s
@@ -309,7 +309,7 @@ def _no_arm_gains():
 @pytest.fixture(scope="module")
 def no_arm_problem(no_arm):
     """The tuner on a 0-joint model whose problem settings ask for the SMOOTH sign."""
-    from rise_jax.rollout import SimSettings
+    from rise_jax.loop.rollout import SimSettings
     from tuning.optimize import Problem, TuneConfig, Tuner
     from tuning.parametrize import GainParametrization
 
@@ -337,9 +337,9 @@ def test_heldout_evaluation_uses_the_exact_sign(no_arm_problem):
 def test_montecarlo_batch_runs_the_exact_sign_by_default(no_arm):
     """A Monte Carlo batch with default SimSettings runs sgn (ControlSettings' default), and
     the smooth sign only where the settings ask for it."""
-    from rise_jax.montecarlo import make_batch_rollout
-    from rise_jax.rollout import SimSettings
-    from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
+    from rise_jax.batch.montecarlo import make_batch_rollout
+    from rise_jax.batch.uncertainty import UncertaintySpec, make_batch_sampler
+    from rise_jax.loop.rollout import SimSettings
 
     model, nominal = no_arm
     scenario = paper_scenario(2, model.n_joints)

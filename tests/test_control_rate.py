@@ -1,4 +1,4 @@
-"""The control-rate check (rise_jax.control_rate) and the tuner's restoration of it.
+"""The control-rate check (rise_jax.analysis.control_rate) and the tuner's restoration of it.
 
 The case is the paper's arm with the shipped hand-tuned RISE gains on a plant whose last
 link is 30 % lighter than nominal: its (K_f + rho_f) on the last joint, a torque per rad/s
@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.control_rate import CONTROL_RATE_LIMIT, coordinate_names, make_rate_factors, rate_excess
-from rise_jax.dynamics import mass_matrix
-from rise_jax.gains import default_gains, load_gains
-from rise_jax.references import paper_scenario
-from rise_jax.scenario_family import default_family
-from rise_jax.rollout import SimSettings, initial_state, make_rollout
-from rise_jax.uncertainty import UncertaintySpec
+from rise_jax.analysis.control_rate import CONTROL_RATE_LIMIT, coordinate_names, make_rate_factors, rate_excess
+from rise_jax.physics.dynamics import mass_matrix
+from rise_jax.controllers.gains import default_gains, load_gains
+from rise_jax.scenarios.references import paper_scenario
+from rise_jax.scenarios.scenario_family import default_family
+from rise_jax.loop.rollout import SimSettings, initial_state, make_rollout
+from rise_jax.batch.uncertainty import UncertaintySpec
 from tuning.loss import LossConfig
 from tuning.optimize import Problem, TuneConfig, Tuner, moved_gains, restore_control_rate
 from tuning.parametrize import GainParametrization

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.dynamics import (
+from rise_jax.physics.dynamics import (
     body_jacobians,
     coriolis_term,
     coriolis_term_lagrangian,

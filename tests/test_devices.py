@@ -1,4 +1,4 @@
-"""One JAX CPU device per core (rise_jax.devices): the switch, and that it changes no result."""
+"""One JAX CPU device per core (rise_jax.batch.devices): the switch, and that it changes no result."""
 
 import os
 import subprocess
@@ -9,7 +9,7 @@ from pathlib import Path
 import jax
 import pytest
 
-from rise_jax.devices import ENV_OVERRIDE, host_core_count, use_cpu_cores
+from rise_jax.batch.devices import ENV_OVERRIDE, host_core_count, use_cpu_cores
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,7 +43,7 @@ def test_shard_draws_splits_over_two_devices(tmp_path):
         """
         import jax
         import numpy as np
-        from rise_jax.devices import AXIS, draw_mesh, shard_draws
+        from rise_jax.batch.devices import AXIS, draw_mesh, shard_draws
 
         devices = jax.devices()
         assert len(devices) == 2, devices
@@ -83,7 +83,7 @@ def test_device_count_in_a_fresh_process(tmp_path, env, expected):
     proc = _python(
         """
         import jax
-        from rise_jax.devices import use_cpu_cores
+        from rise_jax.batch.devices import use_cpu_cores
         use_cpu_cores()
         print(jax.device_count())
         """,
@@ -96,7 +96,7 @@ def test_device_count_in_a_fresh_process(tmp_path, env, expected):
 
 
 def test_bad_override_is_a_clear_error(tmp_path):
-    proc = _python("from rise_jax.devices import use_cpu_cores\nuse_cpu_cores()\n", {ENV_OVERRIDE: "two"}, tmp_path)
+    proc = _python("from rise_jax.batch.devices import use_cpu_cores\nuse_cpu_cores()\n", {ENV_OVERRIDE: "two"}, tmp_path)
     assert proc.returncode != 0 and f"${ENV_OVERRIDE} must be a positive integer" in proc.stderr
 
 
@@ -109,9 +109,9 @@ def test_sharded_tuner_batch_equals_one_device(tmp_path, which):
         jax.config.update("jax_enable_x64", True)
         import numpy as np
         import rise_jax
-        from rise_jax.gains import default_gains
-        from rise_jax.references import paper_scenario
-        from rise_jax.rollout import SimSettings
+        from rise_jax.controllers.gains import default_gains
+        from rise_jax.scenarios.references import paper_scenario
+        from rise_jax.loop.rollout import SimSettings
         from tuning.optimize import Problem, TuneConfig, Tuner
         from tuning.parametrize import GainParametrization
 

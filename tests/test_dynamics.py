@@ -29,7 +29,7 @@ from rise_jax import (
     split_disturbance,
     system_com,
 )
-from rise_jax.kinematics import euler_rate_matrix_inverse
+from rise_jax.physics.kinematics import euler_rate_matrix_inverse
 
 ALL = ["paper", "arm3", "no_arm"]
 SAMPLES = 50

@@ -11,8 +11,8 @@ from cli_helpers import run_cli
 
 import rise_jax
 from rise_jax.cli.main import main
-from rise_jax.gains import load_gains
-from rise_jax.scenario_file import load_scenario
+from rise_jax.controllers.gains import load_gains
+from rise_jax.scenarios.scenario_file import load_scenario
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "hexarotor_arm"
 URDF = str(EXAMPLE / "robot.urdf")

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.gains import default_gains
-from rise_jax.references import paper_scenario, sinusoids
-from rise_jax.rollout import STATUS_NAMES, SimSettings, make_rollout
+from rise_jax.controllers.gains import default_gains
+from rise_jax.scenarios.references import paper_scenario, sinusoids
+from rise_jax.loop.rollout import STATUS_NAMES, SimSettings, make_rollout
 from rollout_helpers import recorded_errors, rms, row_stepper
 
 SETTINGS = SimSettings(duration=0.1, dt=1e-3, final_window=0.04)

@@ -16,9 +16,9 @@ import pytest
 
 import rise_jax
 from experiments import fair_tuning
-from rise_jax.gains import default_gains
-from rise_jax.references import paper_scenario
-from rise_jax.rollout import SimSettings
+from rise_jax.controllers.gains import default_gains
+from rise_jax.loop.rollout import SimSettings
+from rise_jax.scenarios.references import paper_scenario
 from tuning import optimize
 from tuning.optimize import Problem, RunFiles, TuneConfig, Tuner, run_tuning
 from tuning.parametrize import GainParametrization

@@ -38,11 +38,11 @@ from hypothesis import strategies as st
 from rise_jax.cli import common
 from rise_jax.cli.main import build_parser, commands, main
 from rise_jax.cli.simulate import prepare
-from rise_jax.gains import load_gains
+from rise_jax.controllers.gains import load_gains
 from rise_jax.loop.realism import load_realism
-from rise_jax.model import load_model, paper_model
-from rise_jax.scenario_family import load_family
-from rise_jax.scenario_file import load_scenario
+from rise_jax.robot.model import load_model, paper_model
+from rise_jax.scenarios.scenario_family import load_family
+from rise_jax.scenarios.scenario_file import load_scenario
 
 DATA = resources.files("rise_jax.data")
 VALID = {
@@ -372,7 +372,7 @@ def _paper():
 
 def _load_model(path):
     # Every mutated model is a new static argument of the jitted mass-matrix check
-    # (rise_jax.dynamics.zero_pose_mass_diagonal): evaluated eagerly, it skips ~1 s of
+    # (rise_jax.physics.dynamics.zero_pose_mass_diagonal): evaluated eagerly, it skips ~1 s of
     # compilation per case and computes the same numbers.
     with jax.disable_jit():
         return load_model(path)

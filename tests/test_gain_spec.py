@@ -9,8 +9,8 @@ import pytest
 
 from rise_jax.cli.main import build_parser, commands
 from rise_jax.controllers import CONTROLLER_FACTORIES, CONTROLLERS, REGISTRY, gain_spec
+from rise_jax.controllers.gains import DEFAULT_FILES, GAIN_SPECS, GainsError, default_gains, validate_gains
 from rise_jax.controllers.spec import SUBSYSTEMS, Gain, GainSpec, channel_names
-from rise_jax.gains import DEFAULT_FILES, GAIN_SPECS, GainsError, default_gains, validate_gains
 
 
 @pytest.mark.parametrize("controller", CONTROLLERS)

@@ -1,4 +1,4 @@
-"""Gains files (rise_jax/gains.py): shipped defaults, Table I, round trip, validation, Theorem 2."""
+"""Gains files (rise_jax/controllers/gains.py): shipped defaults, Table I, round trip, validation, Theorem 2."""
 
 import argparse
 import json
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from rise_jax.cli import common
-from rise_jax.gains import (
+from rise_jax.controllers.gains import (
     CONTROLLERS,
     GAIN_SPECS,
     GainsError,
@@ -178,7 +178,7 @@ def test_shipped_files_load_directly(no_warnings):
     """Every shipped file loads as written (no entry transformed), and each default is its file."""
     from importlib import resources
 
-    from rise_jax.gains import DEFAULT_FILES
+    from rise_jax.controllers.gains import DEFAULT_FILES
 
     files = sorted(p.name for p in (resources.files("rise_jax.data") / "gains").iterdir() if p.name.endswith(".json"))
     assert set(DEFAULT_FILES.values()) | set(SEARCH_STARTS) | {"rise_hand_tuned.json"} | TUNED_FILES == set(files)
@@ -429,7 +429,7 @@ def test_channel_names():
 
 @pytest.mark.parametrize("bad", [True, "0.1", [0.1, "x"]])
 def test_booleans_and_strings_are_not_gains(tmp_path, bad):
-    from rise_jax.gains import GainsError, default_gains, save_gains
+    from rise_jax.controllers.gains import GainsError, default_gains, save_gains
 
     path = tmp_path / "g.json"
     save_gains(path, "rise", default_gains("rise"))

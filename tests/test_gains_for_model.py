@@ -13,9 +13,9 @@ from cli_helpers import run_cli
 import rise_jax
 
 from rise_jax.cli.main import main
-from rise_jax.dynamics import mass_matrix
-from rise_jax.gains import GAIN_SPECS, INPUT_LEVEL_GAINS, GainsError, default_gains, load_gains
-from rise_jax.model import load_model, paper_model
+from rise_jax.physics.dynamics import mass_matrix
+from rise_jax.controllers.gains import GAIN_SPECS, INPUT_LEVEL_GAINS, GainsError, default_gains, load_gains
+from rise_jax.robot.model import load_model, paper_model
 
 
 def arm_toml(n: int) -> str:

@@ -1,11 +1,11 @@
-"""Effective inertias over the scenario's joint range (rise_jax.gains.joint_range_rule) on a
+"""Effective inertias over the scenario's joint range (rise_jax.controllers.gains.joint_range_rule) on a
 yaw-first arm, against the zero-pose rule.
 
 The arm (tests/data/yaw_first_arm3.toml) hangs straight down on its shoulder-yaw axis at
 q = 0, so joint 1's inertia there is the links' own z inertias (1.4e-4 kg m^2); scenario 2
 pitches joint 2 by up to pi/4 and swings the links out. Checked: (a) the range rule's
 joint-1 inertia is far above q = 0's, (b) its gains keep the control-rate factor
-(rise_jax.control_rate) within its limit, (c) how the two rules' gains track under
+(rise_jax.analysis.control_rate) within its limit, (c) how the two rules' gains track under
 per-body uncertainty draws.
 """
 
@@ -18,9 +18,11 @@ from cli_helpers import run_cli
 from conftest import DATA
 
 import rise_jax.cli.main as cli_main
+from rise_jax.analysis.control_rate import CONTROL_RATE_LIMIT, coordinate_names, make_rate_factors
+from rise_jax.batch.montecarlo import make_batch_rollout, run_montecarlo
+from rise_jax.batch.uncertainty import UncertaintySpec, sample_draws
 from rise_jax.cli import gains as gains_command
-from rise_jax.control_rate import CONTROL_RATE_LIMIT, coordinate_names, make_rate_factors
-from rise_jax.gains import (
+from rise_jax.controllers.gains import (
     INERTIA_STATISTICS,
     channel_inertia,
     default_gains,
@@ -29,12 +31,10 @@ from rise_jax.gains import (
     pose_rule,
     zero_pose_rule,
 )
-from rise_jax.model import load_model, paper_model
-from rise_jax.montecarlo import make_batch_rollout, run_montecarlo
-from rise_jax.references import Scenario, paper_scenario
-from rise_jax.rollout import OK, SimSettings
-from rise_jax.scenario_file import load_scenario
-from rise_jax.uncertainty import UncertaintySpec, sample_draws
+from rise_jax.loop.rollout import OK, SimSettings
+from rise_jax.robot.model import load_model, paper_model
+from rise_jax.scenarios.references import Scenario, paper_scenario
+from rise_jax.scenarios.scenario_file import load_scenario
 
 ARM = DATA / "yaw_first_arm3.toml"
 SPEC = UncertaintySpec("uniform", 0.3)  # every mass and second moment of every body: U(-30 %, +30 %)

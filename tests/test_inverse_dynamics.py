@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.dynamics import (
+from rise_jax.physics.dynamics import (
     body_jacobians,
     coriolis_term_lagrangian,
     forward_dynamics,

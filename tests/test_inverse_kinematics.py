@@ -1,4 +1,4 @@
-"""End-effector references by inverse kinematics (rise_jax.inverse_kinematics).
+"""End-effector references by inverse kinematics (rise_jax.scenarios.inverse_kinematics).
 
 A 3-joint arm (a yaw joint above the paper's two pitch joints, tool 0.13 m past the last
 joint) under a CoM reference that mixes sinusoids (x, y, yaw) and a spline through
@@ -16,8 +16,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rise_jax.gains import default_gains
-from rise_jax.inverse_kinematics import (
+from rise_jax.controllers.gains import default_gains
+from rise_jax.files.textfiles import read_toml
+from rise_jax.loop.rollout import OK, SimSettings, _tool_points, make_rollout
+from rise_jax.robot.model import PAPER_MODEL_FILE, parse_model
+from rise_jax.scenarios.inverse_kinematics import (
     HERMITE_ORDER,
     end_effector_reference,
     end_effector_scenario,
@@ -25,12 +28,9 @@ from rise_jax.inverse_kinematics import (
     ik_grid,
     solve_ik,
 )
-from rise_jax.model import PAPER_MODEL_FILE, parse_model
-from rise_jax.references import Reference, Scenario, sinusoids
-from rise_jax.rollout import OK, SimSettings, _tool_points, make_rollout
-from rise_jax.scenario_file import load_scenario
-from rise_jax.splines import interpolating_spline
-from rise_jax.textfiles import read_toml
+from rise_jax.scenarios.references import Reference, Scenario, sinusoids
+from rise_jax.scenarios.scenario_file import load_scenario
+from rise_jax.scenarios.splines import interpolating_spline
 
 W = math.pi / 5.0
 COS = math.pi / 2.0

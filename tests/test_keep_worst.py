@@ -1,6 +1,6 @@
 """`rise-jax montecarlo --keep-worst K`: the K worst draws, run again alone with recording.
 
-A draw depends on (seed, index) only, so running draw i alone (rise_jax.montecarlo.
+A draw depends on (seed, index) only, so running draw i alone (rise_jax.batch.montecarlo.
 simulate_draw) reproduces the metrics the batch gave it; the command writes its trajectory
 as `rise-jax simulate` does, and the animation replays it.
 """
@@ -13,15 +13,15 @@ import numpy as np
 import pytest
 from cli_helpers import run_cli
 
-from rise_jax.animation import save_frame
+from rise_jax.batch.montecarlo import run_montecarlo, simulate_draw, worst_draws
+from rise_jax.batch.uncertainty import UncertaintySpec
 from rise_jax.cli.main import main
-from rise_jax.gains import default_gains
-from rise_jax.metrics import TRUE_ERROR, per_draw
-from rise_jax.model import paper_model
-from rise_jax.montecarlo import run_montecarlo, simulate_draw, worst_draws
-from rise_jax.references import paper_scenario
-from rise_jax.rollout import OK, SimSettings
-from rise_jax.uncertainty import UncertaintySpec
+from rise_jax.controllers.gains import default_gains
+from rise_jax.loop.metrics import TRUE_ERROR, per_draw
+from rise_jax.loop.rollout import OK, SimSettings
+from rise_jax.reports.animation import save_frame
+from rise_jax.robot.model import paper_model
+from rise_jax.scenarios.references import paper_scenario
 
 # The settings of tests/test_montecarlo_cli.py, and a tight error bound so that some draws
 # fail (tracking-lost, the CoM error norm above 11.8 mm) within the 0.3 s and others do not.

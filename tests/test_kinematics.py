@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.kinematics import components, cross, euler_rate_matrix, euler_rate_matrix_inverse
+from rise_jax.physics.kinematics import components, cross, euler_rate_matrix, euler_rate_matrix_inverse
 
 
 def test_cross_matches_jnp_cross_with_broadcasting():

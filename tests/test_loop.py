@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 
 import rise_jax
+from rise_jax.batch.uncertainty import scale_params
 from rise_jax.controllers import ControlSettings
 from rise_jax.loop.actuators import Actuator, ActuatorParams, Setpoint
 from rise_jax.loop.plant import make_plant_step
 from rise_jax.loop.realism import IDEAL, PROFILES, Realism, load_realism, parse_realism, sample_realism
-from rise_jax.loop.rotors import rotor_preset
-from rise_jax.references import paper_scenario
-from rise_jax.rollout import SimSettings, make_rollout
-from rise_jax.uncertainty import scale_params
+from rise_jax.loop.rollout import SimSettings, make_rollout
+from rise_jax.robot.rotors import rotor_preset
+from rise_jax.scenarios.references import paper_scenario
 
 DATA = __import__("pathlib").Path(__file__).parent / "data"
 

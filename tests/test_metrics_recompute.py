@@ -1,4 +1,4 @@
-"""Every rollout metric recomputed from the recorded trajectory (rise_jax.rollout.Metrics).
+"""Every rollout metric recomputed from the recorded trajectory (rise_jax.loop.rollout.Metrics).
 
 The rollout accumulates its metrics inside the scan; here they are recomputed with numpy
 from the rows it records (t, q, u, com, com_desired, q_f_desired, com_estimate). A
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.gains import default_gains
-from rise_jax.references import paper_scenario
-from rise_jax.rollout import OK, SimSettings, make_rollout
+from rise_jax.controllers.gains import default_gains
+from rise_jax.scenarios.references import paper_scenario
+from rise_jax.loop.rollout import OK, SimSettings, make_rollout
 from rollout_helpers import recorded_errors, rms
 
 SETTINGS = SimSettings(duration=0.1, dt=1e-3, control_every=2, final_window=0.03)

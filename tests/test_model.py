@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 import rise_jax
 from rise_jax import load_model
-from rise_jax.model import _rpy_matrix, parse_model
+from rise_jax.robot.model import _rpy_matrix, parse_model
 
 DATA = Path(__file__).parent / "data"
 

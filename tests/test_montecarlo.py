@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.gains import default_gains
-from rise_jax.metrics import SCALAR_METRICS, TRUE_ERROR, per_draw, rollout_dict
-from rise_jax.montecarlo import make_batch_rollout, padded_chunk, run_montecarlo
-from rise_jax.montecarlo_report import draws_table, summarize_result
-from rise_jax.references import Scenario, paper_scenario
-from rise_jax.rollout import OK, STATUS_NAMES, SimSettings, make_rollout
-from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
+from rise_jax.batch.montecarlo import make_batch_rollout, padded_chunk, run_montecarlo
+from rise_jax.batch.uncertainty import UncertaintySpec, make_batch_sampler
+from rise_jax.controllers.gains import default_gains
+from rise_jax.loop.metrics import SCALAR_METRICS, TRUE_ERROR, per_draw, rollout_dict
+from rise_jax.loop.rollout import OK, STATUS_NAMES, SimSettings, make_rollout
+from rise_jax.reports.montecarlo_report import draws_table, summarize_result
+from rise_jax.scenarios.references import Scenario, paper_scenario
 
 # Shared with tests/test_montecarlo_cli.py (same compiled program -> persistent-cache hit).
 DURATION, CHUNK, N_DRAWS, SEED = 0.3, 4, 6, 42
@@ -257,11 +257,11 @@ _SHARDED_SCRIPT = textwrap.dedent(
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     import numpy as np
     import rise_jax
-    from rise_jax.gains import default_gains
-    from rise_jax.montecarlo import make_batch_rollout, run_montecarlo
-    from rise_jax.references import paper_scenario
-    from rise_jax.rollout import SimSettings
-    from rise_jax.uncertainty import UncertaintySpec
+    from rise_jax.controllers.gains import default_gains
+    from rise_jax.batch.montecarlo import make_batch_rollout, run_montecarlo
+    from rise_jax.scenarios.references import paper_scenario
+    from rise_jax.loop.rollout import SimSettings
+    from rise_jax.batch.uncertainty import UncertaintySpec
 
     assert len(jax.devices()) == 2, jax.devices()
     model, nominal = rise_jax.paper_model()

@@ -10,12 +10,12 @@ import pytest
 from cli_helpers import run_cli, write_file
 
 import rise_jax
-from rise_jax.gains import default_gains
+from rise_jax.controllers.gains import default_gains
 from rise_jax.cli.main import main
-from rise_jax.montecarlo_report import HISTOGRAM
-from rise_jax.references import paper_scenario
-from rise_jax.statistics import clopper_pearson
-from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
+from rise_jax.reports.montecarlo_report import HISTOGRAM
+from rise_jax.scenarios.references import paper_scenario
+from rise_jax.batch.statistics import clopper_pearson
+from rise_jax.batch.uncertainty import UncertaintySpec, make_batch_sampler
 
 # Same settings as tests/test_montecarlo.py.
 DURATION, CHUNK, N_DRAWS, SEED = 0.3, 4, 6, 42

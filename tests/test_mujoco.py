@@ -1,10 +1,10 @@
 """Cross-check against MuJoCo, an independent rigid-body engine.
 
-The MJCF comes from the same model via ``rise_jax.mjcf.to_mjcf``; MuJoCo cannot take a zero
+The MJCF comes from the same model via ``rise_jax.robot.mjcf.to_mjcf``; MuJoCo cannot take a zero
 principal moment (the paper's link 2), so both sides use ``lift_zero_moments`` params.
 MuJoCo's free joint has qvel = [p_dot (world); omega (body)] = J qd with
 J = blkdiag(I3, Q(phi), I_n). States, the disturbance (a generalised force) and accelerations
-are converted with rise_jax.mjcf, whose conversions are themselves checked against MuJoCo /
+are converted with rise_jax.robot.mjcf, whose conversions are themselves checked against MuJoCo /
 autodiff below; the inputs u are applied the way MuJoCo models them (a wrench on the base,
 torques on the hinges), so B(q) is checked too.
 """
@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax import mjcf
-from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix, link_frames
+from rise_jax.physics.kinematics import euler_rate_matrix, euler_zyx_matrix, link_frames
+from rise_jax.robot import mjcf
 
 MODELS = ["paper", "arm3", "no_arm"]
 SAMPLES = 60
@@ -158,7 +158,7 @@ def test_kinematics_match_mujoco(name, request, sample_states):
 
 
 def test_state_and_force_conversions():
-    """The conversions used above, checked independently of rise_jax.mjcf's own formulas."""
+    """The conversions used above, checked independently of rise_jax.robot.mjcf's own formulas."""
     rng = np.random.default_rng(5)
     for _ in range(20):
         phi = np.concatenate([rng.uniform(-1.3, 1.3, 2), rng.uniform(-np.pi, np.pi, 1)])

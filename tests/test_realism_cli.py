@@ -7,7 +7,7 @@ import numpy as np
 from cli_helpers import run_cli, write_file
 
 from rise_jax.cli.main import main
-from rise_jax.loop.rotors import rotor_preset
+from rise_jax.robot.rotors import rotor_preset
 
 
 def test_simulate_under_lab_writes_rotor_metrics_and_plot(tmp_path, capsys):

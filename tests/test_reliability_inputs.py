@@ -9,7 +9,7 @@ import pytest
 from cli_helpers import run_cli
 
 from rise_jax.cli.main import main
-from rise_jax.model import load_model
+from rise_jax.robot.model import load_model
 
 ROOT = Path(__file__).parent.parent
 PAPER = (ROOT / "rise_jax" / "data" / "paper_arm.toml").read_text()
@@ -141,7 +141,7 @@ def test_check_gains_refuses_a_billion_draws(tmp_path, capsys):
 
 
 def test_more_cpu_devices_than_cores_is_a_warning(monkeypatch, capsys):
-    from rise_jax.devices import ENV_OVERRIDE, device_count_warning, host_core_count
+    from rise_jax.batch.devices import ENV_OVERRIDE, device_count_warning, host_core_count
 
     cores = host_core_count()
     assert device_count_warning(cores) is None

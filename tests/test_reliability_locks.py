@@ -13,12 +13,12 @@ import pytest
 from cli_helpers import run_cli
 
 from rise_jax.cli.main import main
-from rise_jax.output_files import LOCK_NAME, RUN_MARKER, FolderError, OutputFolder
+from rise_jax.files.output_files import LOCK_NAME, RUN_MARKER, FolderError, OutputFolder
 
 HOLD = textwrap.dedent(
     """
     import sys, time
-    from rise_jax.output_files import OutputFolder
+    from rise_jax.files.output_files import OutputFolder
     OutputFolder(sys.argv[1], "simulate").claim()
     print("locked", flush=True)
     time.sleep(60)

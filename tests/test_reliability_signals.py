@@ -12,7 +12,7 @@ import pytest
 from cli_helpers import run_cli
 
 from rise_jax.cli.main import main
-from rise_jax.output_files import LOCK_NAME, RUN_MARKER
+from rise_jax.files.output_files import LOCK_NAME, RUN_MARKER
 
 ENTRY = Path(sys.executable).with_name("rise-jax")
 pytestmark = pytest.mark.skipif(not ENTRY.exists(), reason="the rise-jax script is installed by pip install -e .")

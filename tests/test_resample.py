@@ -9,9 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rise_jax.resample import MIN_WINDOW_SAMPLES, least_squares_knots
-from rise_jax.scenario_file import parse_scenario
-from rise_jax.splines import interpolating_spline
+from rise_jax.scenarios.resample import MIN_WINDOW_SAMPLES, least_squares_knots
+from rise_jax.scenarios.scenario_file import parse_scenario
+from rise_jax.scenarios.splines import interpolating_spline
 
 W = math.pi / 5
 

@@ -6,7 +6,7 @@ joint torque setpoints directly (no allocation), integrated by
 follows its setpoint through the actuator's exact first-order response, evaluated at the
 RK4 stage times.
 
-MuJoCo's side, built independently of our wrench code: the MJCF of ``rise_jax.mjcf.to_mjcf``
+MuJoCo's side, built independently of our wrench code: the MJCF of ``rise_jax.robot.mjcf.to_mjcf``
 with one site per rotor at its position (site frame = base CoM frame) and one actuator per
 rotor on it, ``dyntype="filter"`` (act' = (ctrl - act) / tau, act the thrust, integrated by
 MuJoCo's RK4 as part of the state) and ``gear = [a; s k_m a]``: a force f a at the site and
@@ -32,12 +32,12 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax import mjcf
-from rise_jax.dynamics import gravity_vector
-from rise_jax.kinematics import euler_zyx_matrix
 from rise_jax.loop.actuators import Actuator, ActuatorParams, ActuatorState, Setpoint
 from rise_jax.loop.plant import make_plant_step
-from rise_jax.loop.rotors import YAW_COEFFICIENT, make_rotors, rotor_preset
+from rise_jax.physics.dynamics import gravity_vector
+from rise_jax.physics.kinematics import euler_zyx_matrix
+from rise_jax.robot import mjcf
+from rise_jax.robot.rotors import YAW_COEFFICIENT, make_rotors, rotor_preset
 
 DATA = Path(__file__).parent / "data"
 DT = 1e-3  # s, plant (and MuJoCo) step

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from rise_jax.loop.rotors import (
+from rise_jax.robot.rotors import (
     ARM_LENGTH,
     ROTOR_PRESETS,
     TIME_CONSTANT_DOWN,
@@ -19,7 +19,7 @@ K = YAW_COEFFICIENT
 
 
 def fail(field, message):
-    """What a model file's parser passes in (rise_jax.model's fail, for the [rotors] table)."""
+    """What a model file's parser passes in (rise_jax.robot.model's fail, for the [rotors] table)."""
     raise ValueError(f"vehicle.toml: rotors: field '{field}': {message}")
 
 

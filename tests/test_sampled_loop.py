@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 import rise_jax
+from rise_jax.analysis.sampled_loop import analysis_window, make_loop_spectrum
+from rise_jax.batch.uncertainty import UncertaintySpec
 from rise_jax.loop.realism import Realism, load_realism
-from rise_jax.references import paper_scenario
-from rise_jax.rollout import OK, SimSettings, make_rollout
-from rise_jax.sampled_loop import analysis_window, make_loop_spectrum
-from rise_jax.uncertainty import UncertaintySpec
+from rise_jax.loop.rollout import OK, SimSettings, make_rollout
+from rise_jax.scenarios.references import paper_scenario
 from tuning.loss import LossConfig
 from tuning.optimize import Problem, TuneConfig, Tuner, restore_stability
 from tuning.parametrize import GainParametrization

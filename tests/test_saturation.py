@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.gains import default_gains
-from rise_jax.references import paper_scenario
-from rise_jax.rollout import OK, SimSettings, make_rollout
+from rise_jax.controllers.gains import default_gains
+from rise_jax.scenarios.references import paper_scenario
+from rise_jax.loop.rollout import OK, SimSettings, make_rollout
 from rollout_helpers import row_stepper
 
 PAPER_TOML = (resources.files("rise_jax.data") / "paper_arm.toml").read_text()

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rise_jax.scenario_family import default_family, load_family, parse_family, sample_scenarios
-from rise_jax.scenario_file import load_scenario, shipped_scenario
+from rise_jax.scenarios.scenario_family import default_family, load_family, parse_family, sample_scenarios
+from rise_jax.scenarios.scenario_file import load_scenario, shipped_scenario
 
 
 def test_a_scenario_file_is_a_point_family():
@@ -41,8 +41,8 @@ def test_samples_lie_in_their_ranges_and_under_the_caps():
 
 
 def test_a_rollout_vmaps_over_sampled_scenarios(paper):
-    from rise_jax.gains import default_gains
-    from rise_jax.rollout import OK, SimSettings, make_rollout
+    from rise_jax.controllers.gains import default_gains
+    from rise_jax.loop.rollout import OK, SimSettings, make_rollout
 
     model, nominal = paper
     batch = sample_scenarios(default_family(2), jax.random.key(2), np.arange(3))

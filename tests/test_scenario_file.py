@@ -1,4 +1,4 @@
-"""Scenario files (rise_jax/scenario_file.py): format, validation messages, shipped files."""
+"""Scenario files (rise_jax/scenarios/scenario_file.py): format, validation messages, shipped files."""
 
 import math
 import re
@@ -10,21 +10,21 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.inverse_kinematics import hover_tool_position
-from rise_jax.references import (
+from rise_jax.scenarios.inverse_kinematics import hover_tool_position
+from rise_jax.scenarios.references import (
     Sinusoids,
     disturbance_channel_names,
     paper_scenario,
     reference_channel_names,
     sinusoids,
 )
-from rise_jax.scenario_file import (
+from rise_jax.scenarios.scenario_file import (
     SHIPPED_SCENARIOS,
     load_scenario,
     parse_scenario,
     shipped_scenario,
 )
-from rise_jax.splines import interpolating_spline
+from rise_jax.scenarios.splines import interpolating_spline
 
 TIMES = [0.0, 0.37, 1.0, 2.5, 4.9, 7.3, 12.0]
 DATA = Path(__file__).parent / "data"

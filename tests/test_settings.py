@@ -10,7 +10,7 @@ import pytest
 import rise_jax
 from rise_jax.controllers import ControlSettings
 from rise_jax.loop.realism import IDEAL, Realism
-from rise_jax.rollout import GROUPS, Judging, Memory, Numerics, SimSettings, Vehicle
+from rise_jax.loop.rollout import GROUPS, Judging, Memory, Numerics, SimSettings, Vehicle
 
 FLAT = {
     "numerics": ("duration", "dt", "control_every"),
@@ -24,7 +24,7 @@ def test_the_groups_hold_the_fields_they_are_named_for():
     assert {name: tuple(f.name for f in dataclasses.fields(cls)) for name, cls in GROUPS.items()} == FLAT
     assert [f.name for f in dataclasses.fields(SimSettings)] == [*FLAT, "control"]
     for name in ("Numerics", "Vehicle", "Memory", "Judging", "SimSettings"):
-        assert getattr(rise_jax, name) is getattr(rise_jax.rollout, name) and name in rise_jax.__all__
+        assert getattr(rise_jax, name) is getattr(rise_jax.loop.rollout, name) and name in rise_jax.__all__
 
 
 def test_flat_keywords_build_the_same_settings_as_groups():
@@ -108,8 +108,8 @@ def test_settings_are_a_static_argument_of_jit():
 
 
 def test_the_settings_block_of_a_summary_is_the_one_written_before_the_groups():
-    """summary.json's "settings" (rise_jax.montecarlo_report.settings_dict), pinned."""
-    from rise_jax.montecarlo_report import settings_dict
+    """summary.json's "settings" (rise_jax.reports.montecarlo_report.settings_dict), pinned."""
+    from rise_jax.reports.montecarlo_report import settings_dict
 
     settings = SimSettings(numerics=Numerics(duration=0.3, dt=5e-4, control_every=2), vehicle=Vehicle(saturate=True),
                            judging=Judging(final_window=0.1, max_position_error=math.inf),

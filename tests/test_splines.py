@@ -1,4 +1,4 @@
-"""Splines through data (rise_jax/splines.py) and reference channels from waypoints or CSV.
+"""Splines through data (rise_jax/scenarios/splines.py) and reference channels from waypoints or CSV.
 
 The fit is checked against scipy's make_interp_spline (an independent implementation),
 its derivatives against central differences, and a rollout tracks a waypoint reference.
@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from scipy.interpolate import PchipInterpolator, make_interp_spline
 
-from rise_jax.gains import default_gains
-from rise_jax.references import Reference, Sinusoids, sinusoids
-from rise_jax.rollout import OK, SimSettings, make_rollout
-from rise_jax.scenario_file import load_scenario, parse_scenario
-from rise_jax.splines import (
+from rise_jax.controllers.gains import default_gains
+from rise_jax.loop.rollout import OK, SimSettings, make_rollout
+from rise_jax.scenarios.references import Reference, Sinusoids, sinusoids
+from rise_jax.scenarios.scenario_file import load_scenario, parse_scenario
+from rise_jax.scenarios.splines import (
     DEGREE,
     MONOTONE_SLOPE_LIMIT,
     Spline,

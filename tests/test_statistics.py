@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from rise_jax.statistics import clopper_pearson, describe, proportion, summarize
+from rise_jax.batch.statistics import clopper_pearson, describe, proportion, summarize
 
 # Reference values: R 4.x, binom.test(k, n)$conf.int (95 %), and the closed forms for
 # k = 0 (high = 1 - (alpha/2)^(1/n)) and k = n (low = (alpha/2)^(1/n)).

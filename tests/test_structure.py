@@ -110,3 +110,33 @@ def test_the_checker_sees_a_cycle_and_an_upward_import(tmp_path):
     planted = tmp_path / "m.py"
     planted.write_text("def f():\n    from tuning.optimize import Tuner\n")
     assert list(_imports(planted)) == [("tuning.optimize.Tuner", 2, True), ("tuning.optimize", 2, True)]
+
+
+# The folders of rise_jax/ in the order the README's layout lists them: a module imports
+# only from its own folder and the folders before it (files at the top of the package,
+# simulation.py, sit after reports; the package __init__ and cli come last).
+FOLDER_ORDER = ("files", "physics", "robot", "scenarios", "controllers", "loop", "batch", "analysis", "reports",
+                "simulation", "cli")  # fmt: skip
+
+
+def _folder(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if parts[0] == "rise_jax" and len(parts) > 1 and parts[1] != "data" else None
+
+
+def test_the_library_folders_import_only_downwards():
+    wrong = []
+    for name, path in _modules():
+        mine = _folder(name)
+        if mine is None:  # the package __init__ (lazy names) and the other layers
+            continue
+        for imported, line, _ in _imports(path):
+            theirs = _folder(imported)
+            if theirs in FOLDER_ORDER and FOLDER_ORDER.index(theirs) > FOLDER_ORDER.index(mine):
+                wrong.append(f"{path.relative_to(ROOT)}:{line} ({mine}/) imports {imported} ({theirs}/)")
+    assert not wrong, "\n".join(wrong)
+
+
+def test_every_library_folder_is_in_the_order():
+    folders = {p.name for p in (ROOT / "rise_jax").iterdir() if (p / "__init__.py").exists()} - {"data"}
+    assert folders | {"simulation"} == set(FOLDER_ORDER)

@@ -1,4 +1,4 @@
-"""Theory check (rise_jax.theory): N_d of section IV-B, Lemma 2 / Theorem 2 conditions, check-gains CLI.
+"""Theory check (rise_jax.analysis.theory): N_d of section IV-B, Lemma 2 / Theorem 2 conditions, check-gains CLI.
 
 Every N_d evaluation uses one batch shape (1 draw x 5 times), so the suite compiles the
 nested-jvp evaluator once (and the persistent cache keeps it across runs).
@@ -13,11 +13,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from rise_jax.analysis.theory import check_conditions, desired_state, nd_for_draws
+from rise_jax.batch.uncertainty import UncertaintySpec, sample_draws
 from rise_jax.cli.main import main
-from rise_jax.decoupled import decoupled_form, split_disturbance
-from rise_jax.references import PAPER_OMEGA, paper_scenario, sinusoids
-from rise_jax.theory import check_conditions, desired_state, nd_for_draws
-from rise_jax.uncertainty import UncertaintySpec, sample_draws
+from rise_jax.physics.decoupled import decoupled_form, split_disturbance
+from rise_jax.scenarios.references import PAPER_OMEGA, paper_scenario, sinusoids
 
 GRID = jnp.linspace(0.3, 14.1, 5)  # s, coarse and away from t = 0 (nothing special there)
 
@@ -99,7 +99,7 @@ def test_nd_dot_from_jvp_matches_central_difference(paper):
 
 
 def test_check_conditions_bound_and_flags():
-    from rise_jax.gains import default_gains
+    from rise_jax.controllers.gains import default_gains
 
     gains = default_gains("rise", 2)
     n_d = np.zeros((2, 3, 8))

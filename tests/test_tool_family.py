@@ -10,10 +10,16 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.inverse_kinematics import hover_tool_position
-from rise_jax.references import Reference
-from rise_jax.scenario_family import MAX_CANDIDATES, load_family, parse_family, sample_family, sample_scenarios
-from rise_jax.tool_family import CircleRanges, WaypointRanges
+from rise_jax.scenarios.inverse_kinematics import hover_tool_position
+from rise_jax.scenarios.references import Reference
+from rise_jax.scenarios.scenario_family import (
+    MAX_CANDIDATES,
+    load_family,
+    parse_family,
+    sample_family,
+    sample_scenarios,
+)
+from rise_jax.scenarios.tool_family import CircleRanges, WaypointRanges
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "hexarotor_arm"
 THETA0 = [0.0, -0.9, -0.6]

@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.control_rate import make_rate_factors
+from rise_jax.analysis.control_rate import make_rate_factors
+from rise_jax.batch.montecarlo import run_montecarlo
+from rise_jax.batch.uncertainty import UncertaintySpec, sample_draws
 from rise_jax.controllers import ControlSettings
-from rise_jax.gains import load_gains, load_gains_control, theorem2_violations
+from rise_jax.controllers.gains import load_gains, load_gains_control, theorem2_violations
 from rise_jax.loop.realism import load_realism
-from rise_jax.montecarlo import run_montecarlo
-from rise_jax.references import Scenario, paper_scenario
-from rise_jax.rollout import OK, SimSettings, make_rollout
-from rise_jax.uncertainty import UncertaintySpec, sample_draws
+from rise_jax.loop.rollout import OK, SimSettings, make_rollout
+from rise_jax.scenarios.references import Scenario, paper_scenario
 
 TUNED = {"rise": "rise_tuned.json", "dob": "dob_tuned.json", "asmc": "asmc_tuned.json"}
 GAINS_DIR = Path(rise_jax.__file__).parent / "data" / "gains"

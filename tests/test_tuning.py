@@ -22,10 +22,10 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.gains import default_gains
-from rise_jax.references import paper_scenario
-from rise_jax.rollout import SimSettings
-from rise_jax.uncertainty import UncertaintySpec
+from rise_jax.controllers.gains import default_gains
+from rise_jax.scenarios.references import paper_scenario
+from rise_jax.loop.rollout import SimSettings
+from rise_jax.batch.uncertainty import UncertaintySpec
 from tuning.loss import LossConfig
 from tuning.optimize import Problem, RunFiles, TuneConfig, Tuner, has_checkpoint, run_fingerprint, run_tuning
 from tuning.parametrize import Bounds, GainParametrization
@@ -382,7 +382,7 @@ def test_traced_sign_width_equals_the_static_one():
     from dataclasses import replace
 
     from rise_jax.controllers import ControlSettings
-    from rise_jax.rollout import make_rollout
+    from rise_jax.loop.rollout import make_rollout
 
     model, nominal = rise_jax.load_model(NO_ARM)
     gains, scenario = default_gains("rise", model, nominal), paper_scenario(2, model.n_joints)
@@ -423,9 +423,9 @@ def test_two_device_run_compiles_the_loss_and_the_evaluation_once(tmp_path):
         import jax, tempfile
         jax.config.update("jax_enable_x64", True)
         import rise_jax
-        from rise_jax.gains import default_gains
-        from rise_jax.references import paper_scenario
-        from rise_jax.rollout import SimSettings
+        from rise_jax.controllers.gains import default_gains
+        from rise_jax.scenarios.references import paper_scenario
+        from rise_jax.loop.rollout import SimSettings
         from tuning.optimize import Problem, RunFiles, TuneConfig, Tuner, run_tuning
         from tuning.parametrize import GainParametrization
         assert jax.device_count() == 2
@@ -554,7 +554,7 @@ def test_array_lower_bounds_hold_per_entry_and_report_projected_entries():
 def test_lemma2_floors_hold_at_every_iterate(problem):
     """--enforce-lemma2: with Lambda_3 floored at 1.1 x Lemma 2's bound evaluated at Lambda_2's
     lower bound, theory.check_conditions passes Lemma 2 on every channel for any z."""
-    from rise_jax.theory import check_conditions, nd_for_draws
+    from rise_jax.analysis.theory import check_conditions, nd_for_draws
     from tuning.lemma2 import lemma2_floors
     from tuning.optimize import training_draw_set
 

@@ -6,9 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from rise_jax.model import check_inertia
-from rise_jax.references import paper_scenario
-from rise_jax.uncertainty import (
+from rise_jax.batch.uncertainty import (
     UncertaintySpec,
     inertia_basis,
     make_batch_sampler,
@@ -16,6 +14,8 @@ from rise_jax.uncertainty import (
     perturb_inertia,
     scale_params,
 )
+from rise_jax.robot.model import check_inertia
+from rise_jax.scenarios.references import paper_scenario
 
 KEY = jax.random.PRNGKey(7)
 _SAMPLERS = {}  # (model name, dtype, spec) -> jitted batch sampler: compile each once

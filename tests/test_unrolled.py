@@ -1,11 +1,11 @@
-"""The unrolled small solves of the hot path (rise_jax.unrolled) against LAPACK, with derivatives."""
+"""The unrolled small solves of the hot path (rise_jax.physics.unrolled) against LAPACK, with derivatives."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rise_jax import unrolled as ur
+from rise_jax.physics import unrolled as ur
 
 
 def _spd(rng, m):

@@ -1,4 +1,4 @@
-"""URDF import (rise_jax.urdf), checked against MuJoCo's own URDF import.
+"""URDF import (rise_jax.robot.urdf), checked against MuJoCo's own URDF import.
 
 MuJoCo reads the same files (``MjSpec.from_file``) with fixed joints kept as welded bodies
 (``fusestatic`` off), so its merging of fixed links is independent of ours, and a free
@@ -19,10 +19,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import rise_jax
-from rise_jax import mjcf
-from rise_jax.kinematics import euler_zyx_matrix, link_frames, tool_position
-from rise_jax.model import parse_model
-from rise_jax.urdf import companion_path, rpy_from_matrix
+from rise_jax.robot import mjcf
+from rise_jax.physics.kinematics import euler_zyx_matrix, link_frames, tool_position
+from rise_jax.robot.model import parse_model
+from rise_jax.robot.urdf import companion_path, rpy_from_matrix
 
 from conftest import DATA
 

@@ -10,8 +10,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from rise_jax.rollout import OK, STATUS_NAMES
-from rise_jax.statistics import clopper_pearson, failures_allowed, success_lower_bound
+from rise_jax.batch.statistics import clopper_pearson, failures_allowed, success_lower_bound
+from rise_jax.loop.rollout import OK, STATUS_NAMES
 from tuning.validate import VALIDATION_STREAM, validate_and_back_off
 
 ATTITUDE = STATUS_NAMES.index("attitude-limit")

@@ -1,4 +1,4 @@
-"""`rise-jax view`: trajectory rows -> MuJoCo qpos (checked against rise_jax.kinematics
+"""`rise-jax view`: trajectory rows -> MuJoCo qpos (checked against rise_jax.physics.kinematics
 through MuJoCo's own forward kinematics), the run folder's model, one line without a
 display; and the command registry behind it (top-level --help loads no command)."""
 
@@ -18,8 +18,8 @@ from cli_helpers import run_cli
 
 from rise_jax.cli import view
 from rise_jax.cli.main import SUMMARIES, main, registered
-from rise_jax.kinematics import link_frames, tool_position
-from rise_jax.model import load_model, paper_model
+from rise_jax.physics.kinematics import link_frames, tool_position
+from rise_jax.robot.model import load_model, paper_model
 
 mujoco = pytest.importorskip("mujoco")
 

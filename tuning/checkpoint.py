@@ -9,7 +9,7 @@
     checkpoint-<h>.npz    the arrays: z, the optimiser state's leaves, the best z, CMA-ES's
                           mean and covariance (``<h>``: the first 16 hex digits of its sha256)
 
-Every file is written atomically (``rise_jax.output_files``: unique temporary file +
+Every file is written atomically (``rise_jax.files.output_files``: unique temporary file +
 ``os.replace``). The arrays file is written and fsynced first, under a name taken from its
 content, then ``checkpoint.json``, also fsynced: that write is the commit point. Arrays
 files the new json no longer names are removed after it, so a crash at any moment leaves a
@@ -35,10 +35,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rise_jax.gains import save_gains
-from rise_jax.output_files import CHECKPOINT_NAME, write_bytes, write_json, write_text
+from rise_jax.controllers.gains import save_gains
+from rise_jax.files.output_files import CHECKPOINT_NAME, write_bytes, write_json, write_text
 
-CHECKPOINT = CHECKPOINT_NAME  # the name rise_jax.output_files checks for --resume
+CHECKPOINT = CHECKPOINT_NAME  # the name rise_jax.files.output_files checks for --resume
 FORMAT = 1
 HISTORY_FIELDS = ("iteration", "rollouts", "train_loss", "heldout_cost", "best_heldout_cost", "eps", "wall_time_s")
 _REQUIRED = ("fingerprint", "method", "iteration", "history", "best", "rollouts", "wall_time_s", "arrays")
@@ -119,7 +119,7 @@ class RunFiles:
     has_checkpoint = staticmethod(has_checkpoint)
 
     def __init__(self, out, controller: str, control: dict | None = None):
-        # control: the gains files' "control" entry (rise_jax.gains.CONTROL_KEYS), the
+        # control: the gains files' "control" entry (rise_jax.controllers.gains.CONTROL_KEYS), the
         # command filter the gains are tuned with, so each file flies as it was tuned
         self.out, self.controller, self.control = Path(out), controller, control
         self.out.mkdir(parents=True, exist_ok=True)

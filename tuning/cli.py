@@ -17,14 +17,14 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from rise_jax import metrics as schema
+from rise_jax.loop import metrics as schema
 from rise_jax.cli import common
-from rise_jax.control_rate import CONTROL_RATE_LIMIT
-from rise_jax.gains import control_of, save_gains, theorem2_violations
-from rise_jax.output_files import write_figure, write_json
-from rise_jax.scenario_family import default_family, load_family
-from rise_jax.tool_family import Rejections
-from rise_jax.statistics import failures_allowed, success_lower_bound
+from rise_jax.analysis.control_rate import CONTROL_RATE_LIMIT
+from rise_jax.controllers.gains import control_of, save_gains, theorem2_violations
+from rise_jax.files.output_files import write_figure, write_json
+from rise_jax.scenarios.scenario_family import default_family, load_family
+from rise_jax.scenarios.tool_family import Rejections
+from rise_jax.batch.statistics import failures_allowed, success_lower_bound
 from tuning.lemma2 import lemma2_floors
 from tuning.loss import LossConfig
 from tuning.optimize import Problem, RunFiles, TuneConfig, Tuner, run_tuning, training_draw_set
@@ -88,12 +88,12 @@ def add_arguments(p) -> None:
                    help="cost of losing the whole horizon to a failure")  # fmt: skip
     p.add_argument("--rate-limit", type=common.positive_float, default=CONTROL_RATE_LIMIT,
                    help="control-rate limit: largest period x velocity gain / inertia allowed on any coordinate "
-                   "(rise_jax.control_rate; 2 is the sampled loop's stability edge)")  # fmt: skip
+                   "(rise_jax.analysis.control_rate; 2 is the sampled loop's stability edge)")  # fmt: skip
     p.add_argument("--rate-weight", type=common.nonnegative_float, default=1.0,
                    help="weight of the control-rate penalty (0: off, and no restoration)")  # fmt: skip
     p.add_argument("--stability-weight", type=common.nonnegative_float, default=None,
                    help="weight of the sampled-loop term: the growth rate of the closed loop's slowest mode on each "
-                   "training draw's vehicle, above --stability-limit (rise_jax.sampled_loop; default 0.1 under a "
+                   "training draw's vehicle, above --stability-limit (rise_jax.analysis.sampled_loop; default 0.1 under a "
                    "--realism profile, 0 on the ideal plant, where the control-rate term covers the one-period map)")
     p.add_argument("--stability-limit", type=float, default=0.0,
                    help="1/s: the slowest mode's growth rate must stay below this (0: it decays; an integral loop's "

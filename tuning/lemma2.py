@@ -4,7 +4,7 @@ Lemma 2 (section IV-B) needs, per channel i of each subsystem,
 
     Lambda_3,i > ||N_d,i||_inf + ||N_d,i'||_inf / Lambda_2,i,
 
-with N_d the model-error term of (17) (rise_jax/theory.py computes it by nested jvp along
+with N_d the model-error term of (17) (rise_jax/analysis/theory.py computes it by nested jvp along
 t). N_d does not depend on the gains and the right side falls as Lambda_2 grows, so the
 bound evaluated at Lambda_2's LOWER bound holds for every Lambda_2 the tuner can reach:
 with floor_i = (1 + margin) x that bound on Lambda_3,i, Lemma 2 holds at every iterate.
@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rise_jax.gains import THEOREM2_GAINS, theorem2_floor
-from rise_jax.theory import lemma2_bounds
+from rise_jax.analysis.theory import lemma2_bounds
+from rise_jax.controllers.gains import THEOREM2_GAINS, theorem2_floor
 from tuning.parametrize import DEFAULT_LOWER, Bounds
 
 LEMMA2_MARGIN = 0.1  # floor = 1.1 x the bound

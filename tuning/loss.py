@@ -27,7 +27,7 @@ a draw whose cost or gradient is not finite costs ``failure_cost`` and its gradi
 dropped, so one divergent draw cannot poison the batch with NaNs. The batch loss is the
 mean over draws, or CVaR_alpha (mean of the worst alpha fraction).
 
-The sampled-loop term (rise_jax.sampled_loop, off unless ``stability_weight`` > 0) is the
+The sampled-loop term (rise_jax.analysis.sampled_loop, off unless ``stability_weight`` > 0) is the
 complete form of the control-rate term: sigma = ln rho(Phi) / (N h) from the eigenvalues
 of the closed loop's map over N control periods at the start of the scenario, on the
 draw's vehicle (its motor lag, sensors and estimator). A loop with sigma > 0 diverges from
@@ -35,7 +35,7 @@ the start, and its rollout's gradient is dominated by the growing mode; the eige
 give a gradient back towards a stable loop from anywhere (it costs a second-order
 program: minutes to compile under a profile with sensors).
 
-The control-rate term (rise_jax.control_rate) keeps the sampled loop out of the regime
+The control-rate term (rise_jax.analysis.control_rate) keeps the sampled loop out of the regime
 where one control period overshoots a velocity error (c > 1) on the draw's true plant:
 beyond c = 2 a rollout chatters at the control rate, bounded by the actuator limits, and
 its gradient grows like e^(lambda t) with lambda ~ 40-70 /s (1e74 at 2 s on scenario 2
@@ -54,11 +54,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.control_rate import CONTROL_RATE_LIMIT, make_rate_factors, rate_excess
+from rise_jax.analysis.control_rate import CONTROL_RATE_LIMIT, make_rate_factors, rate_excess
+from rise_jax.analysis.sampled_loop import make_loop_spectrum, windows_over
 from rise_jax.loop.realism import realism_for_key
-from rise_jax.references import Scenario
-from rise_jax.rollout import OK, make_rollout
-from rise_jax.sampled_loop import make_loop_spectrum, windows_over
+from rise_jax.loop.rollout import OK, make_rollout
+from rise_jax.scenarios.references import Scenario
 
 
 # vmap axes of (z or gains, nominal, draw params, scenario, key): the reference is shared,
@@ -79,7 +79,7 @@ class LossConfig:
     # Which CoM error the position term scores: "estimate" -- the controller's CoM estimate
     # p_hat_c (nominal parameters, measured q) against p_d, the error gains can reduce; or
     # "true" -- the true CoM, which adds an offset p_c - p_hat_c set by the draw that no
-    # gain removes (rise_jax.metrics).
+    # gain removes (rise_jax.loop.metrics).
     position_error: str = "estimate"
     # per tool-point axis, 1/(m^2 s): the tool (the model's [tool]) against where it is on
     # the reference, the error a user of an end-effector task sees (0: off).
@@ -245,7 +245,7 @@ def make_batch_stability(model, controller: str, param, settings, every: float, 
     """Jitted ``stability(z, nominal, draw_params, scenario, keys, eps=None) -> (sigma, d sigma / dz)``.
 
     Per draw (B,), (B, P): the sampled loop's growth rate on each draw's vehicle
-    (rise_jax.sampled_loop), the largest over windows ``every`` seconds apart along the
+    (rise_jax.analysis.sampled_loop), the largest over windows ``every`` seconds apart along the
     horizon, and its gradient; a non-finite draw gives sigma = nan and a
     zero gradient. The penalty of the module docstring is formed from these outside the
     program (:func:`stability_penalty`), so its weight and limit change nothing compiled.

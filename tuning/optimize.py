@@ -45,7 +45,7 @@ RESTORE_MAX_STEP = 1.0  # largest change of one z entry per step (log-gain units
 
 def restore_control_rate(tuner: Tuner, z, iteration: int):
     """(z, steps): z moved until every training draw of ``iteration`` meets the control-rate
-    limit (``LossConfig.rate_limit``; rise_jax.control_rate), unchanged if it already does.
+    limit (``LossConfig.rate_limit``; rise_jax.analysis.control_rate), unchanged if it already does.
 
     The optimiser's projection onto the feasible side: outside it the rollout gradient
     grows like e^(lambda t) and swamps the rate penalty's own gradient in the batch loss.
@@ -82,7 +82,7 @@ STABILITY_MARGIN = 0.05
 
 
 def restore_stability(tuner: Tuner, z, iteration: int):
-    """(z, steps): z moved until the sampled loop's growth rate (rise_jax.sampled_loop) is
+    """(z, steps): z moved until the sampled loop's growth rate (rise_jax.analysis.sampled_loop) is
     below ``LossConfig.stability_limit`` on every training draw of ``iteration``; unchanged
     if it already is, or if the term is off.
 

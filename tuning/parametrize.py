@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rise_jax.controllers import CONTROLLERS, gain_spec
-from rise_jax.gains import THEOREM2_MARGIN, theorem2_floor
+from rise_jax.controllers.gains import THEOREM2_MARGIN, theorem2_floor
 
 DEFAULT_LOWER = 1e-6
 

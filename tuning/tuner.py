@@ -17,14 +17,14 @@ import jax
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec, SingleDeviceSharding
 
-from rise_jax import metrics as schema
-from rise_jax.control_rate import coordinate_names, make_rate_factors
-from rise_jax.devices import draw_mesh, shard_draws
-from rise_jax.references import Scenario
-from rise_jax.rollout import OK, STATUS_NAMES, SimSettings
-from rise_jax.scenario_family import ScenarioFamily, sample_family
-from rise_jax.statistics import clopper_pearson
-from rise_jax.uncertainty import UncertaintySpec, make_batch_sampler
+from rise_jax.analysis.control_rate import coordinate_names, make_rate_factors
+from rise_jax.batch.devices import draw_mesh, shard_draws
+from rise_jax.batch.statistics import clopper_pearson
+from rise_jax.batch.uncertainty import UncertaintySpec, make_batch_sampler
+from rise_jax.loop import metrics as schema
+from rise_jax.loop.rollout import OK, STATUS_NAMES, SimSettings
+from rise_jax.scenarios.references import Scenario
+from rise_jax.scenarios.scenario_family import ScenarioFamily, sample_family
 from tuning.loss import (
     LossConfig,
     aggregate,
@@ -345,7 +345,7 @@ def _draw_set(sampler, seed: int, stream: int, count: int, scenario=None, family
     With a family, draw i's reference and disturbance are the family's draw i of the
     stream (the plant's disturbance draw is replaced by it); else the scenario is shared.
     A family with ``[end_effector]`` solves every draw's joints on ``model`` / ``nominal``
-    and counts the tool paths it rejected (:class:`~rise_jax.tool_family.Rejections`).
+    and counts the tool paths it rejected (:class:`~rise_jax.scenarios.tool_family.Rejections`).
     """
     key = jax.random.fold_in(jax.random.key(seed), stream)
     draws = sampler(key, np.arange(count))
@@ -354,7 +354,7 @@ def _draw_set(sampler, seed: int, stream: int, count: int, scenario=None, family
     if family is not None:
         scenario, rejected = sample_family(family, jax.random.fold_in(key, 11), np.arange(count), model, nominal, dtype)
         draws = draws._replace(disturbance=scenario.disturbance)
-        # Split over the devices (one per CPU core, rise_jax.devices): the jitted batch loss
+        # Split over the devices (one per CPU core, rise_jax.batch.devices): the jitted batch loss
         # then runs its shards side by side; the mean over draws is the same either way.
         return shard_draws((draws, keys, scenario)) + (rejected,)
     return shard_draws((draws, keys)) + (scenario, rejected)
@@ -374,7 +374,7 @@ def training_draw_set(problem: Problem, config: TuneConfig, iteration: int = 0):
 def heldout_report(costs: np.ndarray, metrics, settings: SimSettings, confidence: float = 0.95) -> dict:
     """report.json block of one gain set on the held-out draws (exact sign).
 
-    Error statistics use the schema's names (rise_jax.metrics): ``median_<metric>`` and
+    Error statistics use the schema's names (rise_jax.loop.metrics): ``median_<metric>`` and
     ``p95_<metric>`` over the successful draws, for the controllable (estimated-CoM)
     error, the true-CoM error and the offset floor. With no successful draw they are
     None ("n/a"), never statistics of failed rollouts.

@@ -5,7 +5,7 @@ After tuning, the gains are flown on N validation draws: a stream of the tuner's
 that neither the training iterations nor the held-out evaluations touch (and, with a
 family, unseen trajectories of it), under the same realism profile, with the exact sign.
 Success is a rollout that ends "ok". Its one-sided Clopper-Pearson lower bound
-(:func:`rise_jax.statistics.success_lower_bound`) must reach the target p. If it does
+(:func:`rise_jax.batch.statistics.success_lower_bound`) must reach the target p. If it does
 not, the gains are moved back along the straight line in log-gain space towards the
 starting gains, z(a) = z_start + a (z_tuned - z_start), a = 1, 1 - 1/S, ..., 0, and the
 largest a whose bound reaches p is kept: as much of the tuning as the target allows. Each
@@ -21,8 +21,8 @@ import time
 
 import numpy as np
 
-from rise_jax.rollout import OK
-from rise_jax.statistics import failures_allowed, success_lower_bound
+from rise_jax.batch.statistics import failures_allowed, success_lower_bound
+from rise_jax.loop.rollout import OK
 
 VALIDATION_STREAM = 2_000_003  # fold_in offset of the first validation chunk (training: 1.., held-out: 1_000_003)
 

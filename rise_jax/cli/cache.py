@@ -33,7 +33,7 @@ import sys
 from pathlib import Path
 
 from rise_jax.cli import Command, UsageError
-from rise_jax.output_files import write_json
+from rise_jax.files.output_files import write_json
 
 ENV_DIR = "RISE_JAX_CACHE_DIR"
 ENV_OFF = "RISE_JAX_NO_CACHE"

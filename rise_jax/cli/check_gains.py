@@ -3,11 +3,11 @@ set, the sampled loop's control-rate factors, and its eigenvalues on the vehicle
 
 Writes check.json (per channel: gains, sups of |N_d| and |N_d'|, required Lambda_3,
 margin, pass/fail; per coordinate: the largest control-rate factor over the draws; the
-sampled loop's growth rate per draw under ``--realism`` (rise_jax.sampled_loop); and
+sampled loop's growth rate per draw under ``--realism`` (rise_jax.analysis.sampled_loop); and
 the settings) and nd.png (|N_d,i(t)| of each channel's worst draw against Lambda_3,i and
 the required bound), and prints both tables. Exit code 0 whether or not the conditions
 hold (it is a report); 2 on bad input. N_d depends only on the reference and the plant;
-the control-rate factor (rise_jax.control_rate) depends on the control period
+the control-rate factor (rise_jax.analysis.control_rate) depends on the control period
 (--dt x --control-every).
 """
 
@@ -22,14 +22,14 @@ import numpy as np
 
 from rise_jax.cli import common
 from rise_jax.loop.realism import load_realism, realism_for_key
-from rise_jax.control_rate import CONTROL_RATE_LIMIT, coordinate_names, make_rate_factors
+from rise_jax.analysis.control_rate import CONTROL_RATE_LIMIT, coordinate_names, make_rate_factors
 from rise_jax.controllers import ControlSettings
-from rise_jax.references import Scenario
-from rise_jax.rollout import SimSettings
-from rise_jax.sampled_loop import make_loop_spectrum, windows_over
-from rise_jax.output_files import write_figure, write_json
-from rise_jax.theory import check_conditions, nd_for_draws
-from rise_jax.uncertainty import sample_draws
+from rise_jax.scenarios.references import Scenario
+from rise_jax.loop.rollout import SimSettings
+from rise_jax.analysis.sampled_loop import make_loop_spectrum, windows_over
+from rise_jax.files.output_files import write_figure, write_json
+from rise_jax.analysis.theory import check_conditions, nd_for_draws
+from rise_jax.batch.uncertainty import sample_draws
 
 
 def add_arguments(p) -> None:
@@ -112,7 +112,7 @@ def prepare(args):
                 "flights_reaching_every_window": int(np.sum(flown)),
                 "stable_draws": int(np.sum(growth < 0)),
                 "definition": "sigma = ln rho(Phi) / (N h): Phi the closed loop's Jacobian over N control periods "
-                "from each window start (plant, controller, observer and actuator states; rise_jax.sampled_loop); "
+                "from each window start (plant, controller, observer and actuator states; rise_jax.analysis.sampled_loop); "
                 "> 0: small errors grow; per draw the largest over the windows, nan where the flight failed first",
             },
             "gains_file": args.gains,

@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import jax
 
+from rise_jax.batch.uncertainty import UncertaintySpec
 from rise_jax.cli import (  # noqa: F401 -- defined with the standard library alone (rise_jax.cli)
     Command,
     UsageError,
@@ -25,12 +26,11 @@ from rise_jax.controllers import (
     CONTROLLERS,  # noqa: F401 -- every command's --controller choices
     ControlSettings,
 )
-from rise_jax.gains import load_gains_control, theorem2_violations
+from rise_jax.controllers.gains import load_gains_control, theorem2_violations
+from rise_jax.loop.problem import check_settings_horizon, resolve_gains
+from rise_jax.loop.problem import load_problem as resolve_problem
 from rise_jax.loop.realism import load_realism
-from rise_jax.problem import check_settings_horizon, resolve_gains
-from rise_jax.problem import load_problem as resolve_problem
-from rise_jax.rollout import Judging, Numerics, SimSettings, Vehicle
-from rise_jax.uncertainty import UncertaintySpec
+from rise_jax.loop.rollout import Judging, Numerics, SimSettings, Vehicle
 
 DISTRIBUTIONS = ("uniform", "normal", "scale")
 

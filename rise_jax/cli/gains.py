@@ -2,7 +2,7 @@
 
 Each channel takes the shipped gains of the paper's matching channel (extra joints: the
 paper's last joint); bandwidth gains are copied and force-level gains are scaled by the
-channel's nominal effective inertia relative to the paper's (rise_jax.gains.gains_for_model).
+channel's nominal effective inertia relative to the paper's (rise_jax.controllers.gains.gains_for_model).
 The effective inertia is the mass-matrix diagonal taken over the poses the arm is used at:
 by default the median over the scenario's joint reference (--inertia-statistic), or at
 one pose (--pose). A starting point to simulate, check and tune -- not a tuned result.
@@ -14,8 +14,7 @@ import math
 from pathlib import Path
 
 from rise_jax.cli import common
-from rise_jax.controllers.spec import channel_names
-from rise_jax.gains import (
+from rise_jax.controllers.gains import (
     DEFAULT_INERTIA_STATISTIC,
     INERTIA_STATISTICS,
     channel_inertia,
@@ -25,7 +24,8 @@ from rise_jax.gains import (
     pose_rule,
     theorem2_violations,
 )
-from rise_jax.output_files import write_text
+from rise_jax.controllers.spec import channel_names
+from rise_jax.files.output_files import write_text
 
 
 def add_arguments(p) -> None:

@@ -43,10 +43,10 @@ import time
 from importlib import metadata
 from pathlib import Path
 
+from rise_jax.batch.devices import device_count_warning, use_cpu_cores
 from rise_jax.cli import Command, UsageError, hold, take_warnings, warn
 from rise_jax.cli.cache import enable_compilation_cache, record_entries
-from rise_jax.devices import device_count_warning, use_cpu_cores
-from rise_jax.output_files import LOCK_NAME, RUN_MARKER, FolderError, OutputFolder, write_json
+from rise_jax.files.output_files import LOCK_NAME, RUN_MARKER, FolderError, OutputFolder, write_json
 
 ENTRY_POINT_GROUP = "rise_jax.commands"
 # The documented subcommands, in the order --help lists them, with each one's ``help`` line:

@@ -8,7 +8,7 @@ With --keep-worst K, the K worst draws of each controller (failures first, the e
 first; then the largest final-window RMS true-CoM error) are run again alone with their
 trajectory recorded: worst/draw_<i>/ (worst/<controller>/draw_<i>/ for several
 controllers) holds trajectory.npz and metrics.json as ``rise-jax simulate`` writes them,
-and worst/worst.json the ranking. ``rise-jax view`` and ``rise_jax.animation.animate``
+and worst/worst.json the ranking. ``rise-jax view`` and ``rise_jax.reports.animation.animate``
 replay them.
 """
 
@@ -20,14 +20,14 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rise_jax import metrics as schema
+from rise_jax.batch.montecarlo import draw_mesh, estimate_seconds, make_draw_simulator, run_montecarlo, worst_draws
 from rise_jax.cli import common
-from rise_jax.montecarlo import draw_mesh, estimate_seconds, make_draw_simulator, run_montecarlo, worst_draws
-from rise_jax.montecarlo_report import settings_dict, summarize_result, write_report
-from rise_jax.output_files import write_json, write_npz
+from rise_jax.files.output_files import write_json, write_npz
+from rise_jax.loop import metrics as schema
+from rise_jax.reports.montecarlo_report import settings_dict, summarize_result, write_report
 
 MAX_SECONDS_WITHOUT_YES = 86400.0  # a day
-# tolerance flag -> per-draw metric (rise_jax.metrics.SCALAR_METRICS)
+# tolerance flag -> per-draw metric (rise_jax.loop.metrics.SCALAR_METRICS)
 TOLERANCES = {
     "tol_position": "final_rms_position_error_norm_m",
     "tol_estimate": "final_rms_com_estimate_error_norm_m",
@@ -203,7 +203,7 @@ def _mesh(chunk: int):
 
 
 def _check_run_time(args, settings, n_controllers: int) -> None:
-    """Refuse a run estimated beyond a day (a lower bound, rise_jax.montecarlo) without --yes."""
+    """Refuse a run estimated beyond a day (a lower bound, rise_jax.batch.montecarlo) without --yes."""
     if args.yes:
         return
     n_devices = min(jax.device_count(), args.chunk, args.draws)

@@ -16,14 +16,14 @@ from pathlib import Path, PurePath
 import jax
 import numpy as np
 
-from rise_jax.animation import animate, check_video_path, save_frame
+from rise_jax.batch.uncertainty import scale_params
 from rise_jax.cli import common
+from rise_jax.files.output_files import write_json, write_npz
+from rise_jax.loop.metrics import format_mm, rollout_dict
 from rise_jax.loop.realism import profile_summary
-from rise_jax.metrics import format_mm, rollout_dict
-from rise_jax.output_files import write_json, write_npz
-from rise_jax.plots import plot_rotors, plot_tool_path, plot_tracking_errors
-from rise_jax.rollout import make_rollout
-from rise_jax.uncertainty import scale_params
+from rise_jax.loop.rollout import make_rollout
+from rise_jax.reports.animation import animate, check_video_path, save_frame
+from rise_jax.reports.plots import plot_rotors, plot_tool_path, plot_tracking_errors
 
 
 def add_arguments(p) -> None:

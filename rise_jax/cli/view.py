@@ -4,7 +4,7 @@ RUN_DIR is a ``rise-jax simulate`` folder, a ``rise-jax montecarlo --keep-worst`
 (its worst draw, or the one --draw names), or one of its ``worst/draw_<i>`` folders. The
 arm is the model the run used: the ``model`` of the folder's metrics.json, else the
 ``--model`` of its run.json (relative to the folder the run was started in), else the
-paper's arm; --model overrides it. The scene is the model's MJCF (rise_jax.mjcf) with
+paper's arm; --model overrides it. The scene is the model's MJCF (rise_jax.robot.mjcf) with
 shapes added to see it by: a box for the base, a capsule per link, the tool point (red)
 and its reference (green, where the run logged it).
 
@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from rise_jax.animation import frame_indices
 from rise_jax.cli import common
-from rise_jax.mjcf import lift_zero_moments, to_mjcf
-from rise_jax.output_files import RUN_MARKER
-from rise_jax.problem import resolve_model
+from rise_jax.files.output_files import RUN_MARKER
+from rise_jax.loop.problem import resolve_model
+from rise_jax.reports.animation import frame_indices
+from rise_jax.robot.mjcf import lift_zero_moments, to_mjcf
 
 TRAJECTORY = "trajectory.npz"
 NO_DISPLAY_HINT = "(use rise-jax simulate --animate flight.gif instead)"
@@ -41,7 +41,7 @@ def euler_zyx_quaternion(phi) -> np.ndarray:
     """Unit quaternions (w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll), phi (..., 3) rad.
 
     The product q_z(yaw) q_y(pitch) q_x(roll) of the three half-angle rotations, so it
-    equals :func:`rise_jax.kinematics.euler_zyx_matrix` (tested through MuJoCo).
+    equals :func:`rise_jax.physics.kinematics.euler_zyx_matrix` (tested through MuJoCo).
     """
     half = 0.5 * np.asarray(phi, np.float64)
     cr, cp, cy = np.cos(half[..., 0]), np.cos(half[..., 1]), np.cos(half[..., 2])
@@ -58,7 +58,7 @@ def euler_zyx_quaternion(phi) -> np.ndarray:
 
 
 def trajectory_qpos(q) -> np.ndarray:
-    """MuJoCo qpos rows of the MJCF model (rise_jax.mjcf) for trajectory rows q (F, 6 + n).
+    """MuJoCo qpos rows of the MJCF model (rise_jax.robot.mjcf) for trajectory rows q (F, 6 + n).
 
     qpos = [p (3); quaternion of the ZYX Euler angles (w, x, y, z); joint angles (n)]: the
     free body is the base CoM frame, so p carries over as it is. Rows that are not finite
@@ -75,7 +75,7 @@ def trajectory_qpos(q) -> np.ndarray:
 
 
 def viewer_mjcf(model, params) -> str:
-    """The MJCF of (model, params) (:func:`rise_jax.mjcf.to_mjcf`, zero moments lifted) with
+    """The MJCF of (model, params) (:func:`rise_jax.robot.mjcf.to_mjcf`, zero moments lifted) with
     shapes to see: a base box, a capsule per link to the next joint (the last one to the
     tool point), a site ``tool`` at the tool point, a mocap body ``target`` (the logged
     reference of the tool point), a floor and a light. The shapes have no mass and no

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
-from rise_jax.decoupled import decoupled_form
+from rise_jax.physics.decoupled import decoupled_form
 
 
 @dataclass(frozen=True)

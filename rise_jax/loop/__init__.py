@@ -1,1 +1,1 @@
-"""The closed loop's parts: sensors, estimators, actuators (rotors, allocation) and the plant."""
+"""The closed loop: one control period's parts, the rollout that scans them, metrics, a run's inputs."""

@@ -37,8 +37,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.kinematics import euler_zyx_matrix
 from rise_jax.loop.allocation import allocate, body_wrench
+from rise_jax.physics.kinematics import euler_zyx_matrix
 
 
 class ActuatorParams(NamedTuple):
@@ -65,7 +65,7 @@ class Actuator:
     """The loop's actuator part (static structure; parameters are traced).
 
     Attributes:
-        rotors: a :class:`rise_jax.loop.rotors.Rotors`, or None for the ideal [T; tau] actuator.
+        rotors: a :class:`rise_jax.robot.rotors.Rotors`, or None for the ideal [T; tau] actuator.
         clip: the ideal actuator clips u to the model's [limits] (``SimSettings.saturate``).
         joint_lag: joints follow their torque setpoints through a first-order lag.
         joint_speed_limit: rad/s, no-load joint speed of the torque-speed curve (inf: none).

@@ -44,7 +44,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.loop.rotors import Rotors
+from rise_jax.robot.rotors import Rotors
 
 # PX4's ControlAllocationSequentialDesaturation.hpp: MINIMUM_YAW_MARGIN = 0.15f.
 MINIMUM_YAW_MARGIN = 0.15

@@ -60,8 +60,8 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
-from rise_jax.kinematics import euler_rate_matrix, euler_rate_matrix_inverse
 from rise_jax.loop.sensors import CHANNELS, SensorConfig
+from rise_jax.physics.kinematics import euler_rate_matrix, euler_rate_matrix_inverse
 
 KINDS = ("identity", "kalman")
 MIN_VARIANCE = 1e-12  # channel units^2: the floor of R, a (1e-6)^2 variance below any real sensor's

@@ -14,7 +14,7 @@ control step ``k`` to the state the controller is given. Three cases, chosen bef
 system CoM c = p + o(r), not the base position p that motion capture measures: the
 observer turns each measured base position into a CoM measurement with the NOMINAL
 model's offset o(r) = p_c - p at the measured attitude and joints (the plant's own
-kinematics, :func:`rise_jax.kinematics.system_com`), and turns the estimate back,
+kinematics, :func:`rise_jax.physics.kinematics.system_com`), and turns the estimate back,
 p_hat = c_hat - o(r_hat), p_hat' = c_hat' - (do/dr) r_hat'. The CoM moves only under thrust,
 gravity and the disturbance (eq. (3a)), so a constant-velocity model fits it; the base
 also carries the fast reaction to every attitude and arm motion, which a constant-velocity
@@ -30,9 +30,9 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from rise_jax.kinematics import system_com
 from rise_jax.loop.estimators import make_estimator
 from rise_jax.loop.sensors import make_sensor
+from rise_jax.physics.kinematics import system_com
 
 
 class Observer(NamedTuple):

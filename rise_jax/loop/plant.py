@@ -17,7 +17,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from rise_jax.dynamics import forward_dynamics, plant_accelerations
+from rise_jax.physics.dynamics import forward_dynamics, plant_accelerations
 
 
 def make_plant_step(model, dt: float, substeps: int, forward_mode: bool = False) -> Callable:

@@ -42,12 +42,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rise_jax.files.textfiles import finite_number, read_toml
 from rise_jax.loop.actuators import Actuator, ActuatorParams
 from rise_jax.loop.estimators import EstimatorConfig, EstimatorParams, estimator_params
 from rise_jax.loop.observer import REALISM_STREAM
-from rise_jax.loop.rotors import ROTOR_PRESETS, rotor_preset
 from rise_jax.loop.sensors import CHANNELS, SensorConfig, SensorParams, sensor_params
-from rise_jax.textfiles import finite_number, read_toml
+from rise_jax.robot.rotors import ROTOR_PRESETS, rotor_preset
 
 PROFILES = ("ideal", "lab", "harsh")
 _TOP_KEYS = {"name", "description", "actuator", "sensors", "estimator", "draws"}

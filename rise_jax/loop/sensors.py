@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.kinematics import euler_rate_matrix
+from rise_jax.physics.kinematics import euler_rate_matrix
 
 CHANNELS = ("position", "attitude", "velocity", "body_rate", "joint", "joint_rate")
 

@@ -5,7 +5,7 @@ of sinusoids,
 
     x_c(t) = offset + sum_k amplitude_k * sin(omega_k * t + phase_k)
 
-(see :mod:`rise_jax.references`), or -- reference channels only -- a spline through data
+(see :mod:`rise_jax.scenarios.references`), or -- reference channels only -- a spline through data
 (waypoints or a CSV time series, see below); either way its time derivatives are exact.
 Format::
 
@@ -54,7 +54,7 @@ of ``offset``/``terms`` (not together with them), a reference channel has one of
   least 2 rows;
 
 and optionally ``interpolation = "smooth" | "stop" | "monotone"`` (default "smooth"),
-how the samples are joined (:mod:`rise_jax.splines` gives the details and the proofs):
+how the samples are joined (:mod:`rise_jax.scenarios.splines` gives the details and the proofs):
 
 * ``"smooth"``: described next; C^6, can overshoot between samples.
 * ``"stop"``: on each interval the degree-7 rest-to-rest step; velocity, acceleration
@@ -70,7 +70,7 @@ C^2 is what it needs. The theory check's N_d reaches the fifth derivative of x, 
 "smooth" there for a scenario whose gain conditions are checked.
 
 The "smooth" channel is the clamped interpolating spline of degree 7 through the samples
-(:mod:`rise_jax.splines`): it passes through every sample, its derivatives up to order 6
+(:mod:`rise_jax.scenarios.splines`): it passes through every sample, its derivatives up to order 6
 are continuous between the first and last sample time (the controller needs order 2,
 the theory check's N_d' order 6), and derivatives 1-3 are zero at both ends. Before the
 first and after the last sample it holds the end value with zero derivatives, which is
@@ -82,12 +82,12 @@ sample), so start a moving reference's samples well before 0. Like any interpola
 spline it can overshoot between samples (waypoints 0, 0.5, 0.5 at 0, 2, 5 s peak at
 0.68 near 2.9 s, ``pytest -n 0 tests/test_splines.py -k overshoot``); use "stop" or
 "monotone", or add samples, where it must stay within the data. A scenario with data channels has a
-:class:`~rise_jax.references.Reference` reference (sinusoid channels plus spline
-channels) instead of a plain :class:`~rise_jax.references.Sinusoids`.
+:class:`~rise_jax.scenarios.references.Reference` reference (sinusoid channels plus spline
+channels) instead of a plain :class:`~rise_jax.scenarios.references.Sinusoids`.
 
 **End effector.** Instead of joint channels, a scenario may give the tool's world path
 (the model's ``[tool]`` point, m) as waypoints or a CSV file; the joints then come from
-inverse kinematics (:mod:`rise_jax.inverse_kinematics`), and loading needs the arm
+inverse kinematics (:mod:`rise_jax.scenarios.inverse_kinematics`), and loading needs the arm
 (``load_scenario(path, n_joints, model=..., nominal=...)``)::
 
     [end_effector]
@@ -132,9 +132,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.field_bounds import MAX_FREQUENCY_HZ
-from rise_jax.inverse_kinematics import end_effector_reference
-from rise_jax.references import (
+from rise_jax.files.textfiles import finite_number as _number
+from rise_jax.files.textfiles import read_toml
+from rise_jax.robot.field_bounds import MAX_FREQUENCY_HZ
+from rise_jax.scenarios.inverse_kinematics import end_effector_reference
+from rise_jax.scenarios.references import (
     Reference,
     Scenario,
     Sinusoids,
@@ -142,10 +144,8 @@ from rise_jax.references import (
     reference_channel_names,
     sinusoids,
 )
-from rise_jax.resample import DENSE_SPACING, dense_spacing, least_squares_knots
-from rise_jax.splines import DEGREE, INTERPOLATIONS, MIN_POINTS, interpolating_spline
-from rise_jax.textfiles import finite_number as _number
-from rise_jax.textfiles import read_toml
+from rise_jax.scenarios.resample import DENSE_SPACING, dense_spacing, least_squares_knots
+from rise_jax.scenarios.splines import DEGREE, INTERPOLATIONS, MIN_POINTS, interpolating_spline
 
 __all__ = ["load_scenario", "parse_scenario", "shipped_scenario", "SHIPPED_SCENARIOS"]
 
@@ -157,7 +157,7 @@ _TOOL_WAYPOINT_KEYS = ("t", "x", "y", "z")
 _CHANNEL_KEYS = ("offset", "terms")
 _DATA_KEYS = ("waypoints", "csv")
 _OPTION_KEY = "interpolation"  # with a data channel or [end_effector]: one of INTERPOLATIONS
-_FIT_KEYS = ("resample", "tolerance")  # with a data channel: a least-squares fit onto knots (rise_jax.resample)
+_FIT_KEYS = ("resample", "tolerance")  # with a data channel: a least-squares fit onto knots (rise_jax.scenarios.resample)
 _WAYPOINT_KEYS = ("t", "value")
 _CSV_COLUMNS = ("t", "value")  # header of a channel's CSV file
 _TERM_KEYS = ("amplitude", "omega", "frequency_hz", "phase")
@@ -430,7 +430,7 @@ def _parse_waypoints(spec, where, fail) -> tuple[list[float], list[float]]:
 
 def _fitted(samples, spec, interpolation, where, source, fail):
     """The samples to interpolate: as given, or with ``resample`` the least-squares knots
-    (rise_jax.resample), checked against ``tolerance``. Samples closer than DENSE_SPACING
+    (rise_jax.scenarios.resample), checked against ``tolerance``. Samples closer than DENSE_SPACING
     without ``resample`` are refused: a spline through them differentiates their noise."""
     t, value = samples
     if "resample" not in spec:

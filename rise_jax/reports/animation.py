@@ -19,8 +19,8 @@ Every frame shows, in the world frame (z up, metres):
   tool's logged path up to the frame (purple);
 * the time, and from the failure time on, the rollout's failure status.
 
-Positions come from the package's kinematics (:func:`rise_jax.kinematics.link_frames`,
-:func:`rise_jax.kinematics.tool_position`), jitted and vmapped over the frames. The axes
+Positions come from the package's kinematics (:func:`rise_jax.physics.kinematics.link_frames`,
+:func:`rise_jax.physics.kinematics.tool_position`), jitted and vmapped over the frames. The axes
 limits are fixed for the whole animation (one cube around everything drawn), so a
 moving body moves on screen.
 
@@ -46,8 +46,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.kinematics import euler_zyx_matrix, link_frames, tool_position
-from rise_jax.output_files import write_figure
+from rise_jax.files.output_files import write_figure
+from rise_jax.physics.kinematics import euler_zyx_matrix, link_frames, tool_position
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
 TOOL_COLOUR = "#ff00ff"  # the tool marker, and nothing else
@@ -295,15 +295,15 @@ def animate(source, model, params, path, fps: float = 20.0, speed: float = 1.0, 
 
     Args:
         source: a :class:`rise_jax.simulation.SimulationResult`, a
-            :class:`rise_jax.rollout.Trajectory`, or a mapping of its fields (``np.load`` of
+            :class:`rise_jax.loop.rollout.Trajectory`, or a mapping of its fields (``np.load`` of
             a run's trajectory.npz).
-        model, params: the :class:`rise_jax.model.ArmModel` and
-            :class:`rise_jax.model.PhysicalParams` the kinematics use (the nominal ones do:
+        model, params: the :class:`rise_jax.robot.model.ArmModel` and
+            :class:`rise_jax.robot.model.PhysicalParams` the kinematics use (the nominal ones do:
             the positions depend on the geometry only).
         path: the file to write (atomically), ``.gif`` or ``.mp4``.
         fps: frames per second; speed: simulated seconds per second of animation;
             start, end: the simulated window, s (see :func:`frame_indices`).
-        rotors: the :class:`rise_jax.loop.rotors.Rotors` to draw; default a result's realism
+        rotors: the :class:`rise_jax.robot.rotors.Rotors` to draw; default a result's realism
             profile's rotor set, else the model's ``[rotors]``, else none.
         metrics: the metrics.json dict of the run, for the failure status in the caption;
             default a result's own.

@@ -31,8 +31,8 @@ import jax
 import jax.numpy as jnp
 
 from rise_jax.controllers import make_controller
-from rise_jax.dynamics import forward_dynamics
-from rise_jax.rollout import SimSettings, initial_state
+from rise_jax.loop.rollout import SimSettings, initial_state
+from rise_jax.physics.dynamics import forward_dynamics
 
 # c <= 1: one control period never overshoots a velocity error (margin 2x to the Nyquist
 # instability at c = 2; the margin absorbs the pose dependence of the inertia along a

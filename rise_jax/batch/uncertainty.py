@@ -55,8 +55,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.model import PhysicalParams
-from rise_jax.references import Sinusoids
+from rise_jax.robot.model import PhysicalParams
+from rise_jax.scenarios.references import Sinusoids
 
 DISTRIBUTIONS = ("uniform", "normal", "scale")
 

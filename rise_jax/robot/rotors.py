@@ -1,7 +1,7 @@
 """The rotor set: where the rotors sit, which way they push, their limits and lag; presets.
 
 A :class:`Rotors` is static structure (NumPy arrays, hashed by identity like
-:class:`rise_jax.model.ArmModel`), folded into jitted programs as constants. Rotor i
+:class:`rise_jax.robot.model.ArmModel`), folded into jitted programs as constants. Rotor i
 produces a thrust f_i >= 0 along its unit axis a_i at position p_i in the base (CoM)
 frame, and a drag (reaction) torque yaw_sign_i k_m f_i a_i; its wrench on the body per
 unit thrust is the column [a_i; p_i x a_i + yaw_sign_i k_m a_i] of :meth:`Rotors.wrench_matrix`.
@@ -37,15 +37,15 @@ from functools import cached_property
 
 import numpy as np
 
-from rise_jax.field_bounds import AXIS, LENGTH
-from rise_jax.textfiles import finite_number
+from rise_jax.files.textfiles import finite_number
+from rise_jax.robot.field_bounds import AXIS, LENGTH
 
 # --- presets: the paper's vehicle class -----------------------------------------------------
 # Nominal vehicle: the paper arm's model (rise_jax/data/paper_arm.toml), base 2.4 kg + arm
 # links 0.41 + 0.16 kg = 2.97 kg; hover thrust 2.97 kg x 9.81 m/s^2 = 29.1 N.
 HOVER_THRUST = 29.1  # N
 # All rotors together give 2 x hover, as the model file's default thrust_max does
-# (rise_jax.model.DEFAULT_THRUST_MAX_HOVER_RATIO): 58.3 N, shared equally by the rotors.
+# (rise_jax.robot.model.DEFAULT_THRUST_MAX_HOVER_RATIO): 58.3 N, shared equally by the rotors.
 TOTAL_THRUST_MAX = 58.3  # N
 # The model file's default body-torque limits [4, 4, 1] N m are documented as those of "a
 # ~2.5 kg quadrotor with 0.25 m arms": the same arm length for every preset.

@@ -17,7 +17,7 @@ from xml.sax.saxutils import quoteattr
 import jax
 import numpy as np
 
-from rise_jax.kinematics import euler_rate_matrix, euler_zyx_matrix
+from rise_jax.physics.kinematics import euler_rate_matrix, euler_zyx_matrix
 
 
 def _quat_wxyz(rotation: np.ndarray) -> np.ndarray:

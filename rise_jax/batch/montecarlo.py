@@ -3,7 +3,7 @@
 One Monte Carlo run of a controller is
 
     for each chunk of K draw indices i:
-        draws_i   = sample(fold_in(key, i))                      (rise_jax.uncertainty)
+        draws_i   = sample(fold_in(key, i))                      (rise_jax.batch.uncertainty)
         metrics_i = vmap(rollout)(draws_i.params, nominal, gains, (reference, draws_i.disturbance))
 
 The controller always uses the nominal parameters; only the plant (and, if asked, the
@@ -23,7 +23,7 @@ gathered with ``multihost_utils.process_allgather``, so every process returns th
 result (write files from ``jax.process_index() == 0`` only). Not tested on multiple hosts.
 
 **Failures.** A diverging draw never raises: the rollout freezes its state at the last
-good step and reports a status and the failing control step (``rise_jax.rollout``);
+good step and reports a status and the failing control step (``rise_jax.loop.rollout``);
 lanes of a vmapped batch are computed independently, so one divergent draw leaves the
 other draws of its chunk bit-for-bit unchanged (tested).
 
@@ -46,12 +46,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from rise_jax.devices import AXIS, draw_mesh, host_core_count
+from rise_jax.batch.devices import AXIS, draw_mesh, host_core_count
+from rise_jax.batch.uncertainty import Draw, UncertaintySpec, make_sampler
+from rise_jax.loop.metrics import TRUE_ERROR, per_draw
 from rise_jax.loop.realism import realism_for_key
-from rise_jax.metrics import TRUE_ERROR, per_draw
-from rise_jax.references import Scenario
-from rise_jax.rollout import OK, Metrics, RolloutResult, SimSettings, make_rollout
-from rise_jax.uncertainty import Draw, UncertaintySpec, make_sampler
+from rise_jax.loop.rollout import OK, Metrics, RolloutResult, SimSettings, make_rollout
+from rise_jax.scenarios.references import Scenario
 
 # An optimistic throughput of one CPU core: draws x plant RK4 steps per second (float32 RISE
 # on the 2-core CI machine gave about 1.05e5 per core, ``experiments/bench.py``). An estimate

@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rise_jax.rollout import OK, STATUS_NAMES, Metrics, SimSettings
+from rise_jax.loop.rollout import OK, STATUS_NAMES, Metrics, SimSettings
 
 
 class VectorMetric(NamedTuple):

@@ -1,7 +1,7 @@
 """Model files: parse, validate, and split into static structure and physical parameters.
 
 A model file is a small URDF-like TOML document (format in docs/model.md, "Model files"),
-or a URDF file (``.urdf``, translated to the same document by :mod:`rise_jax.urdf`).
+or a URDF file (``.urdf``, translated to the same document by :mod:`rise_jax.robot.urdf`).
 Loading it gives two objects:
 
 * :class:`ArmModel` -- the static structure (number of joints, joint placements and
@@ -20,16 +20,16 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.dynamics import zero_pose_mass_diagonal
-from rise_jax.field_bounds import ANGLE as _ANGLE
-from rise_jax.field_bounds import AXIS as _AXIS
-from rise_jax.field_bounds import LENGTH as _LENGTH
-from rise_jax.field_bounds import MAX_GRAVITY, MAX_INERTIA, MAX_MASS
-from rise_jax.inertia import check_inertia
-from rise_jax.loop.rotors import parse_rotors
-from rise_jax.textfiles import finite_number as _number
-from rise_jax.textfiles import read_toml
-from rise_jax.urdf import model_document as urdf_model_document
+from rise_jax.files.textfiles import finite_number as _number
+from rise_jax.files.textfiles import read_toml
+from rise_jax.physics.dynamics import zero_pose_mass_diagonal
+from rise_jax.robot.field_bounds import ANGLE as _ANGLE
+from rise_jax.robot.field_bounds import AXIS as _AXIS
+from rise_jax.robot.field_bounds import LENGTH as _LENGTH
+from rise_jax.robot.field_bounds import MAX_GRAVITY, MAX_INERTIA, MAX_MASS
+from rise_jax.robot.inertia import check_inertia
+from rise_jax.robot.rotors import parse_rotors
+from rise_jax.robot.urdf import model_document as urdf_model_document
 
 PAPER_MODEL_FILE = "paper_arm.toml"
 
@@ -72,7 +72,7 @@ class ArmModel:
     # The tool point (end effector): a point fixed in one link frame ([tool] of a model file).
     tool_link: int = None  # 1..n: link (joint) index; 0: the base (CoM frame); None: the last link
     tool_offset: np.ndarray = None  # (3,) m, in that link's frame; None: its origin
-    # The vehicle's rotors ([rotors] of a model file, rise_jax.loop.rotors.Rotors): used by a
+    # The vehicle's rotors ([rotors] of a model file, rise_jax.robot.rotors.Rotors): used by a
     # realism profile with rotors; None: a profile's preset stands in.
     rotors: object = None
 
@@ -98,7 +98,7 @@ def paper_model() -> tuple[ArmModel, PhysicalParams]:
 
 
 def load_model(path) -> tuple[ArmModel, PhysicalParams]:
-    """Read and validate a model file: TOML, or URDF by the suffix ``.urdf`` (see :mod:`rise_jax.urdf`).
+    """Read and validate a model file: TOML, or URDF by the suffix ``.urdf`` (see :mod:`rise_jax.robot.urdf`).
 
     Raises one ``ValueError`` naming the file and the joint, link or field.
     """
@@ -117,7 +117,7 @@ DEFAULT_THRUST_MAX_HOVER_RATIO = 2.0
 DEFAULT_TORQUE_MAX = (4.0, 4.0, 1.0)
 DEFAULT_JOINT_TORQUE_MAX = 5.0
 _BASE_KEYS = {"mass", "inertia"}
-# MAX_MASS, MAX_INERTIA (rise_jax.field_bounds): sanity bounds far beyond any aerial vehicle.
+# MAX_MASS, MAX_INERTIA (rise_jax.robot.field_bounds): sanity bounds far beyond any aerial vehicle.
 # Bounds on the raw geometry, checked field by field before anything is derived from it, so
 # a typo is reported on the field that holds it (not on a mass matrix built from it).
 _JOINT_KEYS = {"origin_xyz", "origin_rpy", "axis", "mass", "com", "inertia"}

@@ -13,11 +13,11 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.gains import default_gains, load_gains, validate_gains
-from rise_jax.model import ArmModel, PhysicalParams, load_model, paper_model
-from rise_jax.references import Scenario, paper_scenario
-from rise_jax.rollout import SimSettings
-from rise_jax.scenario_file import load_scenario
+from rise_jax.controllers.gains import default_gains, load_gains, validate_gains
+from rise_jax.loop.rollout import SimSettings
+from rise_jax.robot.model import ArmModel, PhysicalParams, load_model, paper_model
+from rise_jax.scenarios.references import Scenario, paper_scenario
+from rise_jax.scenarios.scenario_file import load_scenario
 
 PAPER_SCENARIOS = ("1", "2")
 DEFAULT_DURATION = 15.0
@@ -60,7 +60,7 @@ def resolve_scenario(
 
 
 def resolve_gains(controller: str, gains, model: ArmModel, nominal: PhysicalParams) -> dict:
-    """None: the controller's default gains for this model (:func:`rise_jax.gains.default_gains`);
+    """None: the controller's default gains for this model (:func:`rise_jax.controllers.gains.default_gains`);
     a path: a gains JSON file; a dict: checked against the model's channels."""
     if gains is None:
         return default_gains(controller, model, nominal)

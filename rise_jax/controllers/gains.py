@@ -22,10 +22,10 @@ import numpy as np
 
 from rise_jax.controllers import CONTROLLERS, ControlSettings, gain_spec
 from rise_jax.controllers.spec import channel_names
-from rise_jax.dynamics import mass_matrix, zero_pose_mass_diagonal
-from rise_jax.model import paper_model
-from rise_jax.output_files import write_text
-from rise_jax.references import paper_scenario
+from rise_jax.files.output_files import write_text
+from rise_jax.physics.dynamics import mass_matrix, zero_pose_mass_diagonal
+from rise_jax.robot.model import paper_model
+from rise_jax.scenarios.references import paper_scenario
 
 # Derived from the controller modules' GAIN_SPECs (rise_jax.controllers.spec).
 GAIN_SPECS: dict[str, dict[str, str]] = {name: gain_spec(name).groups for name in CONTROLLERS}
@@ -277,7 +277,7 @@ def joint_range_poses(reference, n_joints: int, duration: float, samples: int = 
     """The joint reference q_d(t) at ``samples`` times evenly over [0, duration], (P, n) rad.
 
     ``reference`` is a scenario's reference (4 + n channels, joints last; a
-    :class:`~rise_jax.references.Sinusoids` or :class:`~rise_jax.references.Reference`).
+    :class:`~rise_jax.scenarios.references.Sinusoids` or :class:`~rise_jax.scenarios.references.Reference`).
     A reference whose joints do not move gives its one pose (P = 1).
     """
     times = jnp.linspace(0.0, duration, samples)
@@ -304,14 +304,14 @@ def joint_range_rule(
     gains under every statistic. Which statistic (``INERTIA_STATISTICS``):
 
     * ``median`` (the default): the inertia the channel has for most of the run. The
-      control-rate factor of :mod:`rise_jax.control_rate`, c_j = h x (velocity gain /
+      control-rate factor of :mod:`rise_jax.analysis.control_rate`, c_j = h x (velocity gain /
       true inertia), holds the force-level gain K_j + rho over the inertia at the
       current pose. With K_j = K_paper,j (M_stat / M_paper,stat), the K share of c at the
       range's lightest pose is h K_paper,j / M_paper,stat x (M_stat / M_min): ``min``
       keeps it at the paper's (never above), ``median`` raises it by M_med / M_min,
       ``max`` by M_max / M_min. The paper's K_f / M is a few 1/s against a control rate
       of 1000/s (h K_f / M ~ 0.003 on its joints), so the median keeps c within
-      :data:`~rise_jax.control_rate.CONTROL_RATE_LIMIT` unless M_med / M_min is in the
+      :data:`~rise_jax.analysis.control_rate.CONTROL_RATE_LIMIT` unless M_med / M_min is in the
       hundreds; on the yaw-first arm of ``tests/test_gains_pose.py`` (M_med / M_min = 52
       on joint 1) joint 1's largest c over 8 uncertainty draws is 0.72, 0.53 at q = 0
       (``pytest -n 0 tests/test_gains_pose.py -k control_rate``). ``min`` gives nothing

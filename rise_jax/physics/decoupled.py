@@ -23,8 +23,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from rise_jax.dynamics import dynamics_terms
-from rise_jax.kinematics import euler_rate_matrix, euler_rate_matrix_inverse, euler_zyx_matrix
+from rise_jax.physics.dynamics import dynamics_terms
+from rise_jax.physics.kinematics import euler_rate_matrix, euler_rate_matrix_inverse, euler_zyx_matrix
 
 
 class DecoupledForm(NamedTuple):

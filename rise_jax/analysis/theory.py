@@ -64,10 +64,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from rise_jax.controllers.cascade import attitude_from_virtual_input
-from rise_jax.decoupled import decoupled_form, split_disturbance
-from rise_jax.gains import channel_names, theorem2_holds
-from rise_jax.kinematics import system_com
-from rise_jax.references import Sinusoids
+from rise_jax.controllers.gains import channel_names, theorem2_holds
+from rise_jax.physics.decoupled import decoupled_form, split_disturbance
+from rise_jax.physics.kinematics import system_com
+from rise_jax.scenarios.references import Sinusoids
 
 
 def _ddt(fun, t):

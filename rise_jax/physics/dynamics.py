@@ -21,8 +21,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from rise_jax import unrolled as ur
-from rise_jax.kinematics import components, cross, euler_rate_matrix, euler_zyx_matrix, link_frames, skew
+from rise_jax.physics import unrolled as ur
+from rise_jax.physics.kinematics import components, cross, euler_rate_matrix, euler_zyx_matrix, link_frames, skew
 
 
 class Jacobians(NamedTuple):
@@ -260,7 +260,7 @@ def mass_matrix(model, params, q):
 @partial(jax.jit, static_argnums=0)
 def zero_pose_mass_diagonal(model, params):
     """diag M(q = 0), (6 + n,): one compiled program per model, shared by the model file's
-    joint-inertia check and the gains rule (``rise_jax.gains.channel_inertia``)."""
+    joint-inertia check and the gains rule (``rise_jax.controllers.gains.channel_inertia``)."""
     return jnp.diag(mass_matrix(model, params, jnp.zeros(model.n_dof, jnp.asarray(params.base_mass).dtype)))
 
 

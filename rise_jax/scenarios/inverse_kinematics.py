@@ -50,10 +50,10 @@ in time. The controller uses orders 0-2 and the theory check's N_d order 3 (cont
 its N_d' reaches order 4, piecewise continuous here (it jumps at the grid times, by an
 amount that shrinks with the step). Between grid times the polynomial deviates from the
 true IK solution by O(h^8) with grid step h (about 2e-13 rad for h = 0.02 s on the tests'
-3-joint arm). It is stored as a :class:`~rise_jax.splines.Spline` (breakpoints = the grid),
-and the result is a :class:`~rise_jax.references.Reference` whose x, y, z, yaw channels are
+3-joint arm). It is stored as a :class:`~rise_jax.scenarios.splines.Spline` (breakpoints = the grid),
+and the result is a :class:`~rise_jax.scenarios.references.Reference` whose x, y, z, yaw channels are
 those of the given CoM reference: its sinusoids unchanged, its spline channels (degree 7,
-:mod:`rise_jax.splines`) re-expressed on the same grid by the same Hermite rule, exact up
+:mod:`rise_jax.scenarios.splines`) re-expressed on the same grid by the same Hermite rule, exact up
 to rounding because every breakpoint of the input inside the grid is a grid time. Outside
 [t_0, t_N] every spline channel holds its end value with zero derivatives (the Spline's
 rule): let the grid cover the rollout horizon.
@@ -69,9 +69,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.kinematics import system_com, tool_position
-from rise_jax.references import Reference, Scenario, Sinusoids
-from rise_jax.splines import Spline
+from rise_jax.physics.kinematics import system_com, tool_position
+from rise_jax.scenarios.references import Reference, Scenario, Sinusoids
+from rise_jax.scenarios.splines import Spline
 
 HERMITE_ORDER = 3  # derivatives matched at each grid time; the joint spline has degree 2r + 1
 DEFAULT_STEP = 0.02  # s, grid step
@@ -423,7 +423,7 @@ def end_effector_reference(
     theta0=None,
     **solver_options,
 ) -> tuple[Reference, IKSolution]:
-    """A 4 + n channel :class:`~rise_jax.references.Reference`: the CoM and yaw channels of
+    """A 4 + n channel :class:`~rise_jax.scenarios.references.Reference`: the CoM and yaw channels of
     ``reference`` and joint channels from inverse kinematics of ``tool_reference``.
 
     ``reference`` is a Sinusoids or Reference with at least 4 channels (x, y, z, yaw; its

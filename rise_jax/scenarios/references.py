@@ -6,10 +6,10 @@ A :class:`Sinusoids` is a pytree, so references and disturbances can be randomis
 vmapped like physical parameters.
 
 A reference may also follow data: a :class:`Reference` is a :class:`Sinusoids` plus an
-interpolating :class:`~rise_jax.splines.Spline` (channel by channel, the sum), with the
+interpolating :class:`~rise_jax.scenarios.splines.Spline` (channel by channel, the sum), with the
 same ``derivatives(t, order)`` and ``__call__``. Code that only evaluates a reference
 takes either type; code that reads ``offset`` / ``amplitude`` needs a plain Sinusoids.
-Scenario files without waypoints give a plain Sinusoids (rise_jax.scenario_file).
+Scenario files without waypoints give a plain Sinusoids (rise_jax.scenarios.scenario_file).
 
 Reference channels (4 + n): [x, y, z, yaw, joint1..jointn]; x, y, z are the desired
 position of the whole system's CoM (eq. (7) tracks p_c). Disturbance channels (6 + n)
@@ -24,7 +24,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.splines import Spline
+from rise_jax.scenarios.splines import Spline
 
 
 class Sinusoids(NamedTuple):

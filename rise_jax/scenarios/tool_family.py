@@ -1,8 +1,8 @@
 """Tool paths with ranges: the ``[end_effector]`` table of a scenario family.
 
-In a family file (:mod:`rise_jax.scenario_family`) the tool's world path may be given
+In a family file (:mod:`rise_jax.scenarios.scenario_family`) the tool's world path may be given
 instead of joint channels, with ranges sampled per draw; the joints of every draw then
-come from inverse kinematics (:mod:`rise_jax.inverse_kinematics`). Two forms:
+come from inverse kinematics (:mod:`rise_jax.scenarios.inverse_kinematics`). Two forms:
 
 **Waypoints through named points** (pick and place: several waypoints share one random
 point, so the approach, the grasp and the lift are at the same sampled pick)::
@@ -50,10 +50,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.field_bounds import MAX_FREQUENCY_HZ
-from rise_jax.references import Sinusoids
-from rise_jax.splines import interpolating_spline
-from rise_jax.textfiles import finite_number as _number
+from rise_jax.files.textfiles import finite_number as _number
+from rise_jax.robot.field_bounds import MAX_FREQUENCY_HZ
+from rise_jax.scenarios.references import Sinusoids
+from rise_jax.scenarios.splines import interpolating_spline
 
 INTERPOLATIONS = ("smooth", "stop", "monotone")
 _KEYS = ("theta0", "interpolation", "points", "waypoints", "circle")

@@ -103,7 +103,7 @@ def summarize(ok, values: dict, tolerances: dict | None = None, confidence: floa
     Args:
         ok: (N,) bool, the draws that succeeded.
         values: metric name -> (N,) per-draw values (e.g. from
-            ``rise_jax.montecarlo.scalar_metrics``).
+            ``rise_jax.batch.montecarlo.scalar_metrics``).
         tolerances: metric name -> threshold; a draw meets it when it succeeded and its
             value is <= the threshold (failed draws never do). With several, ``"all"``
             counts the draws that meet every one.

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rise_jax.output_files import write_figure
+from rise_jax.files.output_files import write_figure
 
 DPI = 110
 
@@ -35,7 +35,7 @@ def plot_tracking_errors(trajectories: dict, path, title: str = "") -> Path:
     """One column each of CoM position errors (x, y, z), attitude errors (roll, pitch, yaw)
     and joint errors (one panel per joint), against time; one line per trajectory.
 
-    ``trajectories`` maps a legend label to a :class:`rise_jax.rollout.Trajectory` (every
+    ``trajectories`` maps a legend label to a :class:`rise_jax.loop.rollout.Trajectory` (every
     one of the same arm). Written atomically to ``path``; returns it.
     """
     from matplotlib.figure import Figure

@@ -1,6 +1,6 @@
 """Scenario families: ranges instead of values, so every draw gets its own trajectory.
 
-A family file is a scenario file (:mod:`rise_jax.scenario_file`) in which any number may
+A family file is a scenario file (:mod:`rise_jax.scenarios.scenario_file`) in which any number may
 be a range ``[low, high]``, sampled uniformly and independently per draw; a channel may
 also cap its peak speed and acceleration::
 
@@ -18,7 +18,7 @@ also cap its peak speed and acceleration::
 ``sum |A| w`` bounds the channel's speed at every time (it is reached when the terms'
 phases align), so the caps hold for every sampled trajectory, not on average. A plain
 scenario file is a family whose ranges are all points. Draw ``i`` of a family depends
-only on ``(key, i)``, like the plant draws of :mod:`rise_jax.uncertainty`.
+only on ``(key, i)``, like the plant draws of :mod:`rise_jax.batch.uncertainty`.
 """
 
 from __future__ import annotations
@@ -31,14 +31,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.field_bounds import MAX_FREQUENCY_HZ
-from rise_jax.references import PAPER_OMEGA, Scenario, Sinusoids, disturbance_channel_names, reference_channel_names
-from rise_jax.inverse_kinematics import DEFAULT_STEP, DEFAULT_TOLERANCE, ik_grid, joint_reference, solve_ik_batch
-from rise_jax.splines import Spline
-from rise_jax.textfiles import finite_number as _number
-from rise_jax.textfiles import read_toml
-from rise_jax.tool_family import Rejections, ToolFamily, parse_tool_family, path_breaks, path_end, sample_tool_paths
-from rise_jax.tool_family import parse_range as _range
+from rise_jax.robot.field_bounds import MAX_FREQUENCY_HZ
+from rise_jax.scenarios.references import PAPER_OMEGA, Scenario, Sinusoids, disturbance_channel_names, reference_channel_names
+from rise_jax.scenarios.inverse_kinematics import DEFAULT_STEP, DEFAULT_TOLERANCE, ik_grid, joint_reference, solve_ik_batch
+from rise_jax.scenarios.splines import Spline
+from rise_jax.files.textfiles import finite_number as _number
+from rise_jax.files.textfiles import read_toml
+from rise_jax.scenarios.tool_family import Rejections, ToolFamily, parse_tool_family, path_breaks, path_end, sample_tool_paths
+from rise_jax.scenarios.tool_family import parse_range as _range
 
 _TOP_KEYS = ("duration", "reference", "disturbance", "end_effector")
 _CHANNEL_KEYS = ("offset", "terms", "max_speed", "max_acceleration")
@@ -47,7 +47,7 @@ TWO_PI = 2.0 * math.pi
 
 
 class SinusoidRanges(NamedTuple):
-    """Uniform ranges of a :class:`~rise_jax.references.Sinusoids`, with per-channel caps."""
+    """Uniform ranges of a :class:`~rise_jax.scenarios.references.Sinusoids`, with per-channel caps."""
 
     low: Sinusoids
     high: Sinusoids
@@ -60,7 +60,7 @@ class ScenarioFamily(NamedTuple):
     disturbance: SinusoidRanges
     duration: float | None  # s, None when the file gives none
     source: str
-    # The tool's path with ranges (rise_jax.tool_family): the joints of every draw come
+    # The tool's path with ranges (rise_jax.scenarios.tool_family): the joints of every draw come
     # from inverse kinematics, and sampling needs the arm (:func:`sample_family`).
     end_effector: ToolFamily | None = None
 

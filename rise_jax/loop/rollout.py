@@ -24,12 +24,12 @@ import jax
 import jax.numpy as jnp
 
 from rise_jax.controllers import ControlSettings, gain_spec, make_controller
-from rise_jax.decoupled import decoupled_form
-from rise_jax.kinematics import system_com, tool_position
 from rise_jax.loop.accumulate import Judge, Metrics, StepSignals, accumulate, finish, initial_sums
 from rise_jax.loop.observer import make_observer
 from rise_jax.loop.plant import make_plant_step
 from rise_jax.loop.realism import IDEAL, Realism
+from rise_jax.physics.decoupled import decoupled_form
+from rise_jax.physics.kinematics import system_com, tool_position
 
 STATUS_NAMES = ("ok", "nan", "attitude-limit", "nonpositive-thrust", "tracking-lost")
 OK, NAN, ATTITUDE_LIMIT, NONPOSITIVE_THRUST, TRACKING_LOST = range(5)
@@ -315,7 +315,7 @@ def make_closed_loop(model, controller: str, settings: SimSettings = SimSettings
 
     The parts come from ``settings.realism`` (:mod:`rise_jax.loop.realism`). The rollout
     scans ``period`` over the horizon; the sampled-loop analysis
-    (:mod:`rise_jax.sampled_loop`) differentiates it with respect to the state.
+    (:mod:`rise_jax.analysis.sampled_loop`) differentiates it with respect to the state.
     Arguments as :func:`make_rollout`'s ``run``. ``forward_mode``: a plant that forward-mode
     autodiff can differentiate (:func:`rise_jax.loop.plant.make_plant_step`).
     """

@@ -3,7 +3,7 @@
 Theorem 2 is a continuous-time result; the vehicle runs the controller once per control
 period h, holds its command, and sees the plant through sensors, an estimator and lagging
 actuators. The loop that decides whether a gain set flies is the discrete map of one
-control period (:func:`rise_jax.rollout.make_closed_loop`),
+control period (:func:`rise_jax.loop.rollout.make_closed_loop`),
 
     x_{k+1} = F_k(x_k),    x = (q, qd, controller state, observer state, actuator state),
 
@@ -20,7 +20,7 @@ samples of the slowest sensor, so a held measurement is part of the map (N = 1 w
 perfect sensing).
 
 This is the complete form of the diagonal control-rate factor of
-:mod:`rise_jax.control_rate`: it sees the coupling between coordinates (through the
+:mod:`rise_jax.analysis.control_rate`: it sees the coupling between coordinates (through the
 inertia and the controller), growth of either sign, and the actuator's and estimator's
 dynamics. States that only carry themselves (e2(0), a constant of the controller) add an
 eigenvalue of exactly 1 that is not a mode of the loop; they are found from Phi (a row
@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.rollout import OK, SimSettings, failure_code, make_closed_loop
+from rise_jax.loop.rollout import OK, SimSettings, failure_code, make_closed_loop
 
 SAMPLES_PER_WINDOW = 3  # the window covers this many samples of the slowest sensor
 
@@ -83,7 +83,7 @@ def make_loop_spectrum(model, controller: str, settings: SimSettings = SimSettin
                        every: float | None = None, count: int = 1):  # fmt: skip
     """``spectrum(true_params, nominal, gains, scenario, key=None, sign_eps=None, realism_params=None) -> LoopSpectrum``.
 
-    Arguments as :func:`rise_jax.rollout.make_rollout`'s ``run``. Not jitted;
+    Arguments as :func:`rise_jax.loop.rollout.make_rollout`'s ``run``. Not jitted;
     differentiable in the gains (the tuner's stability term). ``window``: control periods
     in the analysis window (default :func:`analysis_window`). ``count`` windows start at
     t = 0, ``every``, 2 ``every``, ...: the loop is flown (the rollout's own periods, its

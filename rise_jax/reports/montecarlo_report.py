@@ -1,8 +1,8 @@
 """Monte Carlo reports: summary.json blocks, draws.csv rows and the error histograms.
 
-Compute lives in :mod:`rise_jax.montecarlo`; everything here reads a finished
-:class:`~rise_jax.montecarlo.MonteCarloResult` and names its numbers through the one
-schema of :mod:`rise_jax.metrics`.
+Compute lives in :mod:`rise_jax.batch.montecarlo`; everything here reads a finished
+:class:`~rise_jax.batch.montecarlo.MonteCarloResult` and names its numbers through the one
+schema of :mod:`rise_jax.loop.metrics`.
 """
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from rise_jax import metrics as schema
-from rise_jax.montecarlo import MonteCarloResult
-from rise_jax.output_files import write_figure, write_json, write_text
-from rise_jax.references import disturbance_channel_names
-from rise_jax.rollout import OK, STATUS_NAMES, SimSettings
-from rise_jax.statistics import describe, summarize
+from rise_jax.batch.montecarlo import MonteCarloResult
+from rise_jax.batch.statistics import describe, summarize
+from rise_jax.files.output_files import write_figure, write_json, write_text
+from rise_jax.loop import metrics as schema
+from rise_jax.loop.rollout import OK, STATUS_NAMES, SimSettings
+from rise_jax.scenarios.references import disturbance_channel_names
 
 HISTOGRAM = "final_rms_error.png"
 _INERTIA_ENTRIES = (("xx", 0, 0), ("yy", 1, 1), ("zz", 2, 2), ("xy", 0, 1), ("xz", 0, 2), ("yz", 1, 2))
@@ -30,7 +30,7 @@ def summarize_result(result: MonteCarloResult, settings: SimSettings, tolerances
     """summary.json block of one controller (schema: docs/cli.md, "Metrics").
 
     Statistics of the error metrics are over successful draws; ``tolerances`` maps
-    names of :data:`rise_jax.metrics.SCALAR_METRICS` to thresholds (``statistics.summarize``).
+    names of :data:`rise_jax.loop.metrics.SCALAR_METRICS` to thresholds (``statistics.summarize``).
     """
     status = np.asarray(result.metrics.status)
     out = {"controller": result.controller}

@@ -2,7 +2,7 @@
 
 ``rise_jax.load_model("robot.urdf")`` reads the file with yourdfpy (meshes are never
 loaded, so missing mesh files do not matter), turns it into the document that a model
-TOML file parses to, and validates that with :func:`rise_jax.model.parse_model`. The
+TOML file parses to, and validates that with :func:`rise_jax.robot.model.parse_model`. The
 mapping:
 
 * **Base.** The root link is the multirotor. Together with every link joined to it by
@@ -20,7 +20,7 @@ mapping:
   frame axes) are those of its child link's <inertial> merged with every link fixed to it.
 * **Fixed joints** merge the child into the parent body: masses add, the CoM is the
   weighted mean, and inertias are rotated into the parent frame and moved to the common CoM
-  by the parallel-axis theorem (:mod:`rise_jax.inertia`). Fixed subtrees may branch (a
+  by the parallel-axis theorem (:mod:`rise_jax.robot.inertia`). Fixed subtrees may branch (a
   camera and a tool frame on one wrist); only the moving joints must form a chain.
 * **Massless links.** A link without <inertial> is a massless frame (a tool or sensor
   frame). Each body, the base and every moving link, needs at least one <inertial> among the
@@ -32,7 +32,7 @@ mapping:
   joint_torque_max); absent keys take the model-file defaults (gravity 9.81 m/s^2). A
   ``joint_torque_max`` there replaces the URDF efforts.
 * **Rotors.** The companion may have a model file's ``[rotors]`` table
-  (:mod:`rise_jax.loop.rotors`); explicit rotor positions there are in the root link's
+  (:mod:`rise_jax.robot.rotors`); explicit rotor positions there are in the root link's
   frame and are moved to the base CoM frame.
 * **Tool point.** The companion's ``[tool]`` table names it: ``link = "name"`` (any link,
   also one merged into its parent) and ``offset = [x, y, z]`` (m, in that link's frame,
@@ -56,9 +56,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rise_jax.field_bounds import ANGLE, AXIS, LENGTH, MAX_INERTIA, MAX_MASS
-from rise_jax.inertia import RigidBody, check_inertia, combine, transformed
-from rise_jax.textfiles import finite_number, read_toml
+from rise_jax.files.textfiles import finite_number, read_toml
+from rise_jax.robot.field_bounds import ANGLE, AXIS, LENGTH, MAX_INERTIA, MAX_MASS
+from rise_jax.robot.inertia import RigidBody, check_inertia, combine, transformed
 
 COMPANION_SUFFIX = ".limits.toml"
 TOOL_LINK_NAMES = ("tool", "tool0", "tcp", "ee", "ee_link", "end_effector", "end_effector_link")
@@ -80,7 +80,7 @@ def model_document(path, default_joint_torque_max: float) -> tuple[dict, str]:
     Args:
         path: the URDF file; its companion TOML is read too when it exists.
         default_joint_torque_max: N m, the model-file default for joints without an effort
-            limit (passed in by :mod:`rise_jax.model`, which imports this module).
+            limit (passed in by :mod:`rise_jax.robot.model`, which imports this module).
 
     Returns:
         ``(document, source)``: the document for ``parse_model`` and the name its errors
@@ -253,7 +253,7 @@ def _check_elements(root, fail):
 
 
 def _check_origin(origin, where, fail):
-    """The raw <origin xyz rpy> numbers, each finite and within its own bound (rise_jax.model's)."""
+    """The raw <origin xyz rpy> numbers, each finite and within its own bound (rise_jax.robot.model's)."""
     _check_numbers(origin, "xyz", f"{where}<origin xyz>", "length", fail, f"{where}<origin> must be finite")
     _check_numbers(origin, "rpy", f"{where}<origin rpy>", "angle", fail, f"{where}<origin> must be finite")
 

@@ -1,0 +1,1 @@
+"""Files in and out: TOML inputs read with one-line errors, outputs written atomically, run folders."""

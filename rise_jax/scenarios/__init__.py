@@ -1,0 +1,1 @@
+"""What the vehicle flies: references and disturbances, scenario files and families, tool paths."""

@@ -62,7 +62,7 @@ def test_limits_table_scalars_and_partial(tmp_path):
         ("thrust_min = 10.0\nthrust_max = 10.0\n", "thrust_max"),
         ("thrust_min = -1.0\n", "thrust_max"),
         ("torque_max = [1.0, 0.0, 1.0]\n", "torque_max"),
-        ("joint_torque_max = -2.0\n", "torque_max"),
+        ("joint_torque_max = -2.0\n", "joint_torque_max"),
         ("joint_torque_max = [1.0, 1.0, 1.0]\n", "joint_torque_max"),
         ("thrust_maximum = 40.0\n", "thrust_maximum"),
         ("thrust_max = nan\n", "thrust_max"),

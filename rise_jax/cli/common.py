@@ -26,8 +26,8 @@ from rise_jax.controllers import (
     CONTROLLERS,  # noqa: F401 -- every command's --controller choices
     ControlSettings,
 )
-from rise_jax.controllers.gains import load_gains_control, theorem2_violations
-from rise_jax.loop.problem import check_settings_horizon, resolve_gains
+from rise_jax.controllers.gains import theorem2_violations
+from rise_jax.loop.problem import check_settings_horizon, resolve_gains, resolve_gains_control
 from rise_jax.loop.problem import load_problem as resolve_problem
 from rise_jax.loop.realism import load_realism
 from rise_jax.loop.rollout import Judging, Numerics, SimSettings, Vehicle
@@ -229,8 +229,7 @@ def gains_control(args, paths=None) -> dict:
     settings are a UsageError unless the flags choose.
     """
     paths = [getattr(args, "gains", None)] if paths is None else list(paths)
-    blocks = {str(path) if path is not None else "shipped gains": usage(load_gains_control, path) if path is not None
-              else {} for path in paths}  # fmt: skip
+    blocks = {str(path) if path is not None else "shipped gains": usage(resolve_gains_control, path) for path in paths}
     distinct = {tuple(sorted(b.items())) for b in blocks.values()}
     if len(distinct) > 1:
         chosen = getattr(args, "filter_wn", None) is not None and getattr(args, "attitude_reference", None) is not None

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from rise_jax.controllers.gains import default_gains, load_gains, validate_gains
+from rise_jax.controllers.gains import default_gains, load_gains, load_gains_control, validate_gains
 from rise_jax.loop.rollout import SimSettings
 from rise_jax.robot.model import ArmModel, PhysicalParams, load_model, paper_model
 from rise_jax.scenarios.references import Scenario, paper_scenario
@@ -85,6 +85,14 @@ def check_settings_horizon(settings: SimSettings) -> None:
         raise ValueError(
             f"{settings.n_steps} recorded control steps would not fit in memory; shorten --duration or lengthen --dt"
         )
+
+
+def resolve_gains_control(gains) -> dict:
+    """The "control" entry of a gains file path ({} for None or a dict): the command filter
+    the gains fly with; the same errors for a missing file as :func:`resolve_gains`."""
+    if gains is None or isinstance(gains, dict):
+        return {}
+    return load_gains_control(_existing_file(gains, "--gains", "gains"))
 
 
 def _existing_file(path, flag: str, kind: str) -> Path:

@@ -250,8 +250,8 @@ def rollout_settings(args, duration: float, control: dict | None = None, **overr
     from_file = control or {}
     default = ControlSettings()
 
-    def chosen(flag: str, key: str):
-        value = getattr(args, flag, None)
+    def chosen(key: str):  # the flag of the same name, else the file's entry, else the default
+        value = getattr(args, key, None)
         return value if value is not None else from_file.get(key, getattr(default, key))
 
     period = args.dt * args.control_every
@@ -264,9 +264,9 @@ def rollout_settings(args, duration: float, control: dict | None = None, **overr
         control = ControlSettings(
             sign=getattr(args, "sign", "exact"),
             sign_eps=getattr(args, "eps", 1e-2),
-            filter_wn=chosen("filter_wn", "filter_wn"),
-            filter_zeta=from_file.get("filter_zeta", default.filter_zeta),
-            attitude_reference=chosen("attitude_reference", "attitude_reference"),
+            filter_wn=chosen("filter_wn"),
+            filter_zeta=chosen("filter_zeta"),
+            attitude_reference=chosen("attitude_reference"),
         )
         realism = load_realism(args.realism)
         settings = SimSettings(

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from rise_jax.batch.statistics import clopper_pearson, describe, proportion, summarize
+from rise_jax.batch.statistics import (
+    clean_draws_needed, clopper_pearson, describe, failure_upper_bound, proportion, quantile_interval, summarize,
+)  # fmt: skip
 
 # Reference values: R 4.x, binom.test(k, n)$conf.int (95 %), and the closed forms for
 # k = 0 (high = 1 - (alpha/2)^(1/n)) and k = n (low = (alpha/2)^(1/n)).
@@ -101,3 +103,29 @@ def test_summarize_with_no_success_gives_nulls():
 def test_summarize_rejects_bad_tolerances(tolerances, needle):
     with pytest.raises(ValueError, match=needle):
         summarize(np.ones(3, bool), {"pos": np.ones(3)}, tolerances)
+
+
+def test_clean_draws_needed_and_the_failure_upper_bound_agree():
+    for rate in (1e-2, 1e-3, 1e-4):
+        n = clean_draws_needed(rate)
+        assert failure_upper_bound(0, n) <= rate < failure_upper_bound(0, n - 1)
+    assert clean_draws_needed(1e-3) == 2995 and clean_draws_needed(1e-4) == 29956
+    with pytest.raises(ValueError, match="strictly between"):
+        clean_draws_needed(0.0)
+
+
+def test_quantile_intervals_cover_the_true_quantile():
+    """Order-statistic intervals of p99 over 600 exponential draws cover -ln(0.01) in >= 95 % of 400 runs."""
+    rng = np.random.default_rng(3)
+    truth, covered, closed = -np.log(0.01), 0, 0
+    for _ in range(400):
+        ci = quantile_interval(rng.exponential(size=600), 0.99)["ci"]
+        closed += ci[1] is not None
+        covered += ci[0] is not None and ci[1] is not None and ci[0] <= truth <= ci[1]
+    assert closed == 400 and covered / 400 >= 0.93  # >= 95 % in expectation; 0.93 leaves room for the 400 samples
+    # a failed draw (+inf) is the worst: p50 of [1, 2, inf] is 2, and an end on a failure is None
+    q = quantile_interval([1.0, np.inf, 2.0], 0.5, 0.5)
+    assert q["value"] == 2.0
+    assert quantile_interval([1.0, np.inf], 0.9)["ci"][1] is None
+    with pytest.raises(ValueError, match="NaN"):
+        quantile_interval([1.0, np.nan], 0.5)

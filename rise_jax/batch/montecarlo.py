@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import NamedTuple
 
 import jax
@@ -161,11 +161,22 @@ class ChunkProgress(NamedTuple):
 
     chunk: int  # 1-based index of the chunk just finished
     n_chunks: int
-    done: int  # draws finished so far
+    done: int  # draws finished so far (skipped chunks included)
     total: int
-    ok: int  # draws with status ok so far
+    ok: int  # draws with status ok so far (in the chunks run here)
     elapsed_s: float  # since the start of the run, compile included
     compile_s: float
+
+
+class ChunkResult(NamedTuple):
+    """One chunk's draws and results on the host (leading axis: the chunk's draws, padding dropped)."""
+
+    controller: str
+    start: int  # the chunk's first draw index
+    indices: np.ndarray  # (K,) int64 draw indices start .. start + K - 1
+    draws: Draw  # the true plants, leaves (K, ...)
+    metrics: Metrics  # leaves (K, ...)
+    compile_s: float  # compile time spent before this chunk ran (0 after the first chunk run)
 
 
 class MonteCarloResult(NamedTuple):
@@ -212,7 +223,36 @@ def _to_host(tree):
     return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
 
 
-def run_montecarlo(
+MAX_DRAW_INDEX = 2**32  # draw indices are uint32 (jax.random.fold_in's data)
+
+
+def check_draw_range(first_draw: int, n_draws: int) -> None:
+    """ValueError unless draws ``first_draw .. first_draw + n_draws - 1`` are valid indices."""
+    for name, value, low in (("n_draws", n_draws, 1), ("first_draw", first_draw, 0)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    if first_draw + n_draws > MAX_DRAW_INDEX:
+        raise ValueError(
+            f"draws {first_draw} .. {first_draw + n_draws - 1} pass the last draw index {MAX_DRAW_INDEX - 1} "
+            "(indices are 32-bit); use fewer draws or a smaller first draw"
+        )
+
+
+def chunk_starts(first_draw: int, n_draws: int, size: int) -> list[int]:
+    """The first draw index of every chunk of ``size`` draws covering the run."""
+    return list(range(first_draw, first_draw + n_draws, size))
+
+
+def chunk_size(chunk: int, n_draws: int, n_devices: int) -> int:
+    """Draws per compiled chunk of a run of ``n_draws``: ``chunk`` (at most the run) padded to the devices.
+
+    A chunk larger than the run would only simulate padding: every draw's key depends on
+    its index alone, so the results do not depend on the chunk.
+    """
+    return padded_chunk(min(chunk, n_draws), n_devices)
+
+
+def montecarlo_chunks(
     model,
     controller: str,
     nominal,
@@ -224,35 +264,24 @@ def run_montecarlo(
     settings: SimSettings,
     chunk: int = 64,
     mesh: Mesh | None = None,
-    on_chunk: Callable[[ChunkProgress], None] | None = None,
+    first_draw: int = 0,
+    skip=frozenset(),
     batch_rollout: BatchRollout | None = None,
-) -> MonteCarloResult:
-    """Draws ``0 .. n_draws-1`` of ``key`` under ``controller``, ``chunk`` at a time.
+) -> Iterator[ChunkResult]:
+    """The engine of :func:`run_montecarlo`: yields each chunk's :class:`ChunkResult` as it finishes.
 
-    Args:
-        model, nominal: the arm and its nominal parameters (the controller's model); the
-            nominal's dtype sets the simulation's (float32 or float64).
-        gains: the controller's gains. scenario: reference + nominal disturbance.
-        spec: the uncertainty (:class:`UncertaintySpec`). key: a ``jax.random`` key.
-        n_draws: number of draws (> 0). settings: rollout settings (``record`` ignored).
-        chunk: draws per compiled batch (padded to a multiple of the device count).
-        mesh: mesh with axis ``"draws"`` (default: all devices).
-        on_chunk: called with a :class:`ChunkProgress` after every chunk.
-        batch_rollout: a :class:`BatchRollout` to reuse (same model, controller and
-            settings; its mesh is used); built when None. Reusing one skips the compile.
-    Returns:
-        :class:`MonteCarloResult` with one row per draw; padding draws are dropped.
+    Runs draws ``first_draw .. first_draw + n_draws - 1`` of ``key`` in chunks of
+    :func:`chunk_size` draws starting at :func:`chunk_starts`; a chunk whose start is in
+    ``skip`` (e.g. one already on disk) is not run. Only the current chunk is held, so a
+    caller that writes each chunk away keeps memory bounded whatever ``n_draws`` is.
+    Arguments as in :func:`run_montecarlo`. The compile happens before the first chunk
+    that runs (and is reported in its ``compile_s``).
     """
-    if isinstance(n_draws, bool) or int(n_draws) != n_draws or n_draws < 1:
-        raise ValueError(f"n_draws must be a positive integer, got {n_draws!r}")
-    start = time.perf_counter()
+    check_draw_range(first_draw, n_draws)
     if batch_rollout is not None:
         mesh = batch_rollout.mesh
     mesh = draw_mesh() if mesh is None else mesh
-    n_dev = mesh.devices.size
-    # A chunk larger than the run would only simulate padding: every draw's key depends on
-    # its index alone, so the results do not depend on the chunk.
-    size = padded_chunk(min(chunk, n_draws), n_dev)
+    size = chunk_size(chunk, n_draws, mesh.devices.size)
     split, same = NamedSharding(mesh, PartitionSpec(AXIS)), NamedSharding(mesh, PartitionSpec())
     dtype = jnp.asarray(nominal.base_mass).dtype
     cast = lambda tree: jax.tree.map(lambda x: np.asarray(x, dtype), tree)  # noqa: E731
@@ -270,50 +299,118 @@ def run_montecarlo(
     if runner.controller != controller:
         raise ValueError(f"batch_rollout runs {runner.controller!r}, not {controller!r}")
     key_global = _global(key_data, same)
-
-    n_chunks = -(-n_draws // size)
-    compile_s, ok = 0.0, 0
-    draws_out, metrics_out = [], []
-    for c in range(n_chunks):
-        indices = np.arange(c * size, (c + 1) * size, dtype=np.uint32)
+    end = first_draw + n_draws
+    compiled = False
+    for start in chunk_starts(first_draw, n_draws, size):
+        if start in skip:
+            continue
+        # Padding draws are the next indices of the stream (computed and dropped); past the
+        # last 32-bit index they wrap around, which only the dropped lanes see.
+        indices = (np.arange(start, start + size, dtype=np.uint64) % MAX_DRAW_INDEX).astype(np.uint32)
         draws = sampler(key_global, _global(indices, split))
-        if c == 0:
-            compile_s = runner.compile(draws, nominal, gains, scenario.reference)
+        compile_s = 0.0
+        if not compiled:
+            compile_s, compiled = runner.compile(draws, nominal, gains, scenario.reference), True
         metrics = runner(draws, nominal, gains, scenario.reference)
         draws_host, metrics_host = _to_host((draws, metrics))
-        keep = min(size, n_draws - c * size)
-        draws_out.append(jax.tree.map(lambda x, k=keep: x[:k], draws_host))
-        metrics_out.append(jax.tree.map(lambda x, k=keep: x[:k], metrics_host))
-        ok += int(np.sum(metrics_out[-1].status == OK))
+        keep = min(size, end - start)
+        yield ChunkResult(
+            controller=controller,
+            start=start,
+            indices=np.arange(start, start + keep, dtype=np.int64),
+            draws=jax.tree.map(lambda x, k=keep: x[:k], draws_host),
+            metrics=jax.tree.map(lambda x, k=keep: x[:k], metrics_host),
+            compile_s=compile_s,
+        )
+
+
+def run_montecarlo(
+    model,
+    controller: str,
+    nominal,
+    gains: dict,
+    scenario: Scenario,
+    spec: UncertaintySpec,
+    key,
+    n_draws: int,
+    settings: SimSettings,
+    chunk: int = 64,
+    mesh: Mesh | None = None,
+    on_chunk: Callable[[ChunkProgress], None] | None = None,
+    batch_rollout: BatchRollout | None = None,
+    first_draw: int = 0,
+) -> MonteCarloResult:
+    """Draws ``first_draw .. first_draw + n_draws - 1`` of ``key`` under ``controller``, ``chunk`` at a time.
+
+    Args:
+        model, nominal: the arm and its nominal parameters (the controller's model); the
+            nominal's dtype sets the simulation's (float32 or float64).
+        gains: the controller's gains. scenario: reference + nominal disturbance.
+        spec: the uncertainty (:class:`UncertaintySpec`). key: a ``jax.random`` key.
+        n_draws: number of draws (> 0). settings: rollout settings (``record`` ignored).
+        chunk: draws per compiled batch (padded to a multiple of the device count).
+        mesh: mesh with axis ``"draws"`` (default: all devices).
+        on_chunk: called with a :class:`ChunkProgress` after every chunk.
+        batch_rollout: a :class:`BatchRollout` to reuse (same model, controller and
+            settings; its mesh is used); built when None. Reusing one skips the compile.
+        first_draw: index of the first draw (default 0). A draw's plant depends on
+            (key, index) only, so draws 0..999 and draws 1000..1999 of one key are the
+            first and second halves of the 2000-draw run.
+    Returns:
+        :class:`MonteCarloResult` with one row per draw; padding draws are dropped.
+        For a run too large for memory, iterate :func:`montecarlo_chunks` instead.
+    """
+    check_draw_range(first_draw, n_draws)
+    start = time.perf_counter()
+    mesh = batch_rollout.mesh if batch_rollout is not None else (draw_mesh() if mesh is None else mesh)
+    size = chunk_size(chunk, n_draws, mesh.devices.size)
+    n_chunks = -(-n_draws // size)
+    compile_s, ok, done = 0.0, 0, 0
+    chunks = []
+    for c, part in enumerate(montecarlo_chunks(
+        model, controller, nominal, gains, scenario, spec, key, n_draws, settings, chunk=chunk, mesh=mesh,
+        first_draw=first_draw, batch_rollout=batch_rollout,
+    )):  # fmt: skip
+        chunks.append(part)
+        compile_s += part.compile_s
+        ok += int(np.sum(part.metrics.status == OK))
+        done += len(part.indices)
         if on_chunk is not None:
-            done = c * size + keep
             on_chunk(ChunkProgress(c + 1, n_chunks, done, n_draws, ok, time.perf_counter() - start, compile_s))
     concat = lambda *xs: np.concatenate(xs, axis=0)  # noqa: E731
     wall = time.perf_counter() - start
     return MonteCarloResult(
         controller=controller,
-        indices=np.arange(n_draws, dtype=np.int64),
-        draws=jax.tree.map(concat, *draws_out),
-        metrics=jax.tree.map(concat, *metrics_out),
+        indices=np.concatenate([part.indices for part in chunks]),
+        draws=jax.tree.map(concat, *(part.draws for part in chunks)),
+        metrics=jax.tree.map(concat, *(part.metrics for part in chunks)),
         compile_time_s=compile_s,
         run_time_s=wall - compile_s,
         wall_time_s=wall,
-        n_devices=n_dev,
+        n_devices=int(mesh.devices.size),
         chunk=size,
     )
 
 
 def worst_draws(metrics: Metrics, settings: SimSettings, k: int) -> np.ndarray:
-    """Positions (into the run's draw axis) of the ``k`` worst draws, worst first.
+    """Positions (into the run's draw axis) of the ``k`` worst draws, worst first (:func:`rank_worst`).
+
+    ``metrics``: leaves (N, ...), host or device arrays.
+    """
+    error = per_draw(metrics, settings)[TRUE_ERROR]
+    return rank_worst(metrics.status, metrics.failure_step, error, k)
+
+
+def rank_worst(status, failure_step, true_error, k: int) -> np.ndarray:
+    """Positions of the ``k`` worst of N draws, worst first, from their (N,) columns.
 
     Failed draws come first, the earliest failure first; then the draws that finished,
     the largest final-window RMS true-CoM error (``final_rms_position_error_norm_m``)
-    first. Ties keep the draw order. ``metrics``: leaves (N, ...), host or device arrays.
+    first. Ties keep the draw order.
     """
-    status = np.asarray(metrics.status)
-    failed = status != OK
-    step = np.asarray(metrics.failure_step, np.float64)
-    error = np.nan_to_num(per_draw(metrics, settings)[TRUE_ERROR], nan=np.inf)
+    failed = np.asarray(status) != OK
+    step = np.asarray(failure_step, np.float64)
+    error = np.nan_to_num(np.asarray(true_error, np.float64), nan=np.inf)
     # lexsort: the last key is the primary one
     order = np.lexsort((np.where(failed, 0.0, -error), np.where(failed, step, 0.0), ~failed))
     return order[: max(0, int(k))]

@@ -4,6 +4,12 @@ Writes summary.json, draws.csv and final_rms_error.png (one histogram panel per
 controller). Every controller sees the same draws (same seed -> same plants). Progress:
 one line per chunk on stderr.
 
+The run streams: each finished chunk goes to chunks/ (and its rows to draws.csv) at once,
+and only a few numbers per draw stay in memory. A run stopped in any way continues with
+--resume, skipping the chunks on disk; its files then equal an uninterrupted run's
+(rise_jax.reports.montecarlo_stream). --first-draw splits one run over several: draws
+0..N-1 and N..2N-1 of a seed are the two halves of the 2N-draw run.
+
 With --keep-worst K, the K worst draws of each controller (failures first, the earliest
 first; then the largest final-window RMS true-CoM error) are run again alone with their
 trajectory recorded: worst/draw_<i>/ (worst/<controller>/draw_<i>/ for several
@@ -20,11 +26,16 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rise_jax.batch.montecarlo import draw_mesh, estimate_seconds, make_draw_simulator, run_montecarlo, worst_draws
+from rise_jax.batch.chunk_store import FOLDER as CHUNKS_FOLDER
+from rise_jax.batch.chunk_store import ChunkStore, digest
+from rise_jax.batch.montecarlo import (
+    check_draw_range, chunk_size, draw_mesh, estimate_seconds, make_draw_simulator, rank_worst,
+)  # fmt: skip
 from rise_jax.cli import common
 from rise_jax.files.output_files import write_json, write_npz
 from rise_jax.loop import metrics as schema
-from rise_jax.reports.montecarlo_report import settings_dict, summarize_result, write_report
+from rise_jax.reports.montecarlo_report import settings_dict, summarize_draws, write_summary
+from rise_jax.reports.montecarlo_stream import ControllerRun, rebuild_csv, run_chunks, stream_controller
 
 MAX_SECONDS_WITHOUT_YES = 86400.0  # a day
 # tolerance flag -> per-draw metric (rise_jax.loop.metrics.SCALAR_METRICS)
@@ -67,6 +78,11 @@ def add_arguments(p) -> None:
         "--keep-worst", type=common.nonnegative_int, default=0, metavar="K",
         help="run the K worst draws of each controller again with recording -> worst/draw_<i>/trajectory.npz",
     )  # fmt: skip
+    p.add_argument("--first-draw", type=common.nonnegative_int, default=0, metavar="I",
+                   help="index of the first draw (default 0): runs draws I .. I+draws-1 of the seed")  # fmt: skip
+    p.add_argument("--target-failure-rate", type=common.fraction_open, default=None, metavar="R",
+                   help="report how many clean draws show a failure rate below R, and whether this run does")  # fmt: skip
+    p.add_argument("--resume", action="store_true", help="continue the run in --out, skipping the chunks on disk")
     common.add_output_flags(p)
 
 
@@ -93,11 +109,14 @@ def _gains_files(text, controllers) -> list:
 
 
 def prepare(args):
+    if args.resume and args.force:
+        raise common.UsageError("--resume and --force contradict each other; give one")
     controllers = _controllers(args.controller)
     files = _gains_files(args.gains, controllers)
     spec = common.uncertainty_spec(
         args, disturbance_amplitude=args.disturbance_amplitude, disturbance_phase=args.disturbance_phase
     )
+    common.usage(check_draw_range, args.first_draw, args.draws)
     tolerances = {m: getattr(args, a) for a, m in TOLERANCES.items() if getattr(args, a) is not None}
     model, nominal, scenario, duration = common.load_problem(args)
     settings = common.rollout_settings(args, duration, control=common.gains_control(args, files), record=False)
@@ -106,42 +125,83 @@ def prepare(args):
         gains[controller] = common.load_gains(args, controller, model, nominal, path=path)
         common.warn_theorem2(controller, gains[controller], model.n_joints)
     _check_run_time(args, settings, len(controllers))
+    mesh = _mesh(min(args.chunk, args.draws))
+    size = chunk_size(args.chunk, args.draws, mesh.devices.size)
+    fingerprint = _fingerprint(args, spec, settings, gains, model, nominal, scenario, controllers, size)
+    if args.resume:  # before the run starts, so that the error comes alone
+        common.usage(ChunkStore(Path(args.out) / CHUNKS_FOLDER, fingerprint).check)
 
     def work(out: Path) -> int:
         key = jax.random.PRNGKey(args.seed)
-        mesh = _mesh(min(args.chunk, args.draws))
-        results = []
+        writer = jax.process_index() == 0
+        store = common.usage(ChunkStore.open, out / CHUNKS_FOLDER, fingerprint, resume=args.resume, writer=writer)
+        csv_path = out / "draws.csv"
+        rebuild_csv(csv_path, store, {c: store.done(c) for c in controllers})
+        runs = []
         for controller in controllers:
-            common.say(f"{controller}: compiling…")
-            results.append(run_montecarlo(
-                model, controller, nominal, gains[controller], scenario, spec, key, args.draws, settings,
-                chunk=args.chunk, mesh=mesh, on_chunk=_progress(controller),
+            common.say(f"{controller}: compiling…" if not store.done(controller) else f"{controller}: resuming…")
+            runs.append(stream_controller(
+                store, csv_path, model, controller, nominal, gains[controller], scenario, spec, key, args.draws,
+                settings, args.chunk, mesh, first_draw=args.first_draw, disturbance=spec.randomises_disturbance,
+                on_chunk=_progress(controller),
             ))  # fmt: skip
-        summary = build_summary(args, spec, tolerances, results, settings, gains)
-        if jax.process_index() == 0:
+        summary = build_summary(args, spec, tolerances, runs, settings, gains)
+        rebuild_csv(csv_path, store, {run.controller: run_chunks(run) for run in runs})
+        if writer:
             title = f"scenario {args.scenario}, {spec.distribution} {spec.magnitude:g}, {args.draws} draws"
-            write_report(out, summary, results, model, settings, spec.randomises_disturbance,
-                         tolerance=tolerances.get(schema.TRUE_ERROR), title=title)  # fmt: skip
+            write_summary(out, summary, {r.controller: r.values for r in runs}, {r.controller: r.ok for r in runs},
+                          settings, tolerance=tolerances.get(schema.TRUE_ERROR), title=title)  # fmt: skip
         if args.keep_worst:
-            keep_worst(args, out, results, model, nominal, gains, scenario, spec, settings, key)
+            keep_worst(args, out, runs, model, nominal, gains, scenario, spec, settings, key)
         for name, block in summary["controllers"].items():
-            stats = block["metrics"]
-            low, high = block["success_ci"]
-            print(
-                f"{name}: {block['successes']}/{block['draws']} ok ({100 * block['success_rate']:.1f} %, "
-                f"{100 * block['confidence']:.0f} % CI [{100 * low:.1f}, {100 * high:.1f}] %); final-window RMS CoM "
-                f"error median: estimated (controllable) {schema.format_mm(stats[schema.HEADLINE]['median'])}, "
-                f"true {schema.format_mm(stats[schema.TRUE_ERROR]['median'])}, offset floor "
-                f"{schema.format_mm(stats[schema.FLOOR]['median'])}; {block['draws_per_second']:.2f} draws/s, "
-                f"wall {block['wall_time_s']:.0f} s"
-            )
+            print(_result_line(name, block))
         print(f"-> {out}")
         return 0
 
     return work
 
 
-def keep_worst(args, out: Path, results, model, nominal, gains, scenario, spec, settings, key) -> dict:
+def _result_line(name: str, block: dict) -> str:
+    """The line a controller's result prints: success, the errors' medians, the rare-event view, speed."""
+    stats = block["metrics"]
+    low, high = block["success_ci"]
+    rare = block["rare_events"]
+    rate = block["draws_per_second"]
+    speed = f"{rate:.2f} draws/s" if rate is not None else "no draw run here"
+    line = (
+        f"{name}: {block['successes']}/{block['draws']} ok ({100 * block['success_rate']:.1f} %, "
+        f"{100 * block['confidence']:.0f} % CI [{100 * low:.1f}, {100 * high:.1f}] %); failure rate <= "
+        f"{100 * rare['failure_upper_bound']:.3g} % (one-sided {100 * block['confidence']:.0f} %); final-window RMS "
+        f"CoM error median: estimated (controllable) {schema.format_mm(stats[schema.HEADLINE]['median'])}, "
+        f"true {schema.format_mm(stats[schema.TRUE_ERROR]['median'])}, offset floor "
+        f"{schema.format_mm(stats[schema.FLOOR]['median'])}; {speed}, wall {block['wall_time_s']:.0f} s"
+    )
+    target = rare.get("target")
+    if target is not None:
+        verdict = "shown" if target["shown"] else "not shown"
+        line += (f"; failure rate < {target['failure_rate']:g}: {verdict} (needs {target['clean_draws_needed']} "
+                 "clean draws)")  # fmt: skip
+    return line
+
+
+def _fingerprint(args, spec, settings, gains, model, nominal, scenario, controllers, size) -> dict:
+    """What a resumed run must share with the run whose chunks it continues."""
+    return {
+        "controllers": controllers,
+        "gains": digest({c: gains[c] for c in controllers}),
+        "model": digest(tuple(nominal), model.n_joints),
+        "scenario": digest(tuple(scenario.reference), tuple(scenario.disturbance)),
+        "uncertainty": dataclasses.asdict(spec),
+        "seed": args.seed,
+        "first_draw": args.first_draw,
+        "draws": args.draws,
+        "chunk": size,
+        "dtype": "float32" if args.float32 else "float64",
+        "settings": settings.as_dict(without=("memory",)),
+    }
+
+
+def keep_worst(args, out: Path, results: list[ControllerRun], model, nominal, gains, scenario, spec, settings, key) -> dict:
     """Run each controller's ``--keep-worst`` worst draws again alone, recorded, into out/worst/.
 
     Returns worst.json's document: per controller, the ranked draws with their folder,
@@ -151,9 +211,9 @@ def keep_worst(args, out: Path, results, model, nominal, gains, scenario, spec, 
     ranking = {}
     for result in results:
         simulate = make_draw_simulator(model, result.controller, nominal, scenario, spec, settings)
-        errors = schema.per_draw(result.metrics, settings)[schema.TRUE_ERROR]
+        errors = result.values[schema.TRUE_ERROR]
         rows = []
-        positions = worst_draws(result.metrics, settings, args.keep_worst)
+        positions = rank_worst(result.status, result.failure_step, errors, args.keep_worst)
         common.say(f"{result.controller}: recording the {len(positions)} worst draw(s)…")
         for rank, pos in enumerate(positions, start=1):
             index = int(result.indices[pos])
@@ -236,11 +296,16 @@ def build_summary(args, spec, tolerances, results, settings, gains) -> dict:
     Every block records the gains it ran with, so a summary can be reproduced after the
     shipped gains files or defaults change.
     """
-    blocks = {r.controller: summarize_result(r, settings, tolerances, args.confidence) for r in results}
+    blocks = {}
+    for r in results:
+        blocks[r.controller] = summarize_draws(r.controller, r.status, r.failure_step, r.values, settings, tolerances,
+                                               args.confidence, args.target_failure_rate)  # fmt: skip
+        blocks[r.controller].update(r.timing())
     for name, values in gains.items():
         blocks[name]["gains"] = {k: np.asarray(v, np.float64).tolist() for k, v in values.items()}
     summary = {
         "draws": args.draws,
+        "first_draw": args.first_draw,
         "confidence": args.confidence,
         "settings": {
             "scenario": args.scenario,

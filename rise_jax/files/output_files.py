@@ -26,7 +26,8 @@ LOCK_NAME = ".rise-jax.lock"
 _UMASK = os.umask(0)
 os.umask(_UMASK)  # read once: mkstemp creates 0600 files, outputs get the usual 0666 & ~umask
 RUN_MARKER = "run.json"  # written by every command: what ran, so a later run can tell
-CHECKPOINT_NAME = "checkpoint.json"  # what --resume continues from (written by tuning.checkpoint)
+CHECKPOINT_NAME = "checkpoint.json"  # what tune --resume continues from (written by tuning.checkpoint)
+CHUNKS_MANIFEST = "chunks/manifest.json"  # what montecarlo --resume continues from (rise_jax.batch.chunk_store)
 REPLACED_NAME = ".rise-jax-replaced"  # the previous run's files while --force removes them
 
 
@@ -69,6 +70,24 @@ def write_npz(path, arrays: dict, fsync: bool = False) -> Path:
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **arrays)
     return write_bytes(path, buffer.getvalue(), fsync=fsync)
+
+
+@contextlib.contextmanager
+def atomic_text(path):
+    """``with atomic_text(path) as f: f.write(...)``: a text file written piece by piece that
+    appears at ``path`` only when the block ends without an error (for files too large to
+    build in memory first)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o666 & ~_UMASK)
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            yield f
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def write_figure(path, fig, **savefig_kwargs) -> Path:
@@ -124,7 +143,7 @@ class OutputFolder:
     def _check_previous_run(self) -> None:
         marker = self.path / RUN_MARKER
         has_run = os.path.lexists(marker)
-        resumable = os.path.lexists(self.path / CHECKPOINT_NAME)
+        resumable = any(os.path.lexists(self.path / name) for name in (CHECKPOINT_NAME, CHUNKS_MANIFEST))
         if self.resume and has_run and not resumable:
             raise FolderError(
                 f"--out {self.path} holds a run that stopped before its first checkpoint, so there is nothing to "
@@ -138,8 +157,10 @@ class OutputFolder:
                 "continue it or --force to start again, or choose another --out"
             )
         state = "a finished run" if _finished(marker) else "a run that did not finish"
+        resume = " or --resume to continue it" if resumable and not _finished(marker) else ""
         raise FolderError(
-            f"--out {self.path} already holds {state} ({RUN_MARKER}); pass --force to replace it, or choose another --out"
+            f"--out {self.path} already holds {state} ({RUN_MARKER}); pass --force to replace it{resume}, or choose "
+            "another --out"
         )
 
     def claim(self) -> "OutputFolder":

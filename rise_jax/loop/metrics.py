@@ -62,6 +62,7 @@ ROTOR_METRICS = ("rotor_limit_time_s", "peak_rotor_command_N", "max_undelivered_
 HEADLINE = "final_rms_com_estimate_error_norm_m"  # the controllable error
 TRUE_ERROR = "final_rms_position_error_norm_m"
 FLOOR = "final_rms_com_offset_norm_m"
+TOOL_ERROR = "final_rms_ee_error_norm_m"  # the tool point against its reference
 
 
 def key(field: str) -> str:

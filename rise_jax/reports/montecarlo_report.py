@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from rise_jax.batch.montecarlo import MonteCarloResult
-from rise_jax.batch.statistics import describe, summarize
+from rise_jax.batch.statistics import describe, rare_event_view, summarize
 from rise_jax.files.output_files import write_figure, write_json, write_text
 from rise_jax.loop import metrics as schema
 from rise_jax.loop.rollout import OK, STATUS_NAMES, SimSettings
@@ -26,18 +26,37 @@ HISTOGRAM = "final_rms_error.png"
 _INERTIA_ENTRIES = (("xx", 0, 0), ("yy", 1, 1), ("zz", 2, 2), ("xy", 0, 1), ("xz", 0, 2), ("yz", 1, 2))
 
 
-def summarize_result(result: MonteCarloResult, settings: SimSettings, tolerances=None, confidence=0.95) -> dict:
-    """summary.json block of one controller (schema: docs/cli.md, "Metrics").
+# The errors whose tail the rare-event view reports: controllable, tool point, true CoM.
+TAIL_METRICS = (schema.HEADLINE, schema.TOOL_ERROR, schema.TRUE_ERROR)
 
-    Statistics of the error metrics are over successful draws; ``tolerances`` maps
-    names of :data:`rise_jax.loop.metrics.SCALAR_METRICS` to thresholds (``statistics.summarize``).
+
+def summarize_draws(controller: str, status, failure_step, values: dict, settings: SimSettings, tolerances=None,
+                    confidence=0.95, target_failure_rate=None) -> dict:  # fmt: skip
+    """summary.json block of one controller from its (N,) per-draw columns (schema: docs/cli.md).
+
+    ``values``: :func:`rise_jax.loop.metrics.per_draw`'s columns. Statistics of the error
+    metrics are over successful draws; ``tolerances`` maps names of
+    :data:`rise_jax.loop.metrics.SCALAR_METRICS` to thresholds (``statistics.summarize``).
+    ``rare_events`` holds the failure rate's exact upper bound and the tail (p99, p99.9,
+    failed draws counting as the worst) of :data:`TAIL_METRICS`.
     """
-    status = np.asarray(result.metrics.status)
-    out = {"controller": result.controller}
-    out.update(summarize(status == OK, schema.per_draw(result.metrics, settings), tolerances, confidence))
+    status = np.asarray(status)
+    ok = status == OK
+    out = {"controller": controller}
+    out.update(summarize(ok, values, tolerances, confidence))
     out["status_counts"] = {name: int(np.sum(status == code)) for code, name in enumerate(STATUS_NAMES)}
-    failed = status != OK
-    out["failure_time_s"] = describe(np.asarray(result.metrics.failure_step)[failed] * settings.control_period)
+    out["failure_time_s"] = describe(np.asarray(failure_step)[~ok] * settings.control_period)
+    tails = {name: values[name] for name in TAIL_METRICS if name in values}
+    out["rare_events"] = rare_event_view(ok, tails, confidence, target_failure_rate)
+    return out
+
+
+def summarize_result(result: MonteCarloResult, settings: SimSettings, tolerances=None, confidence=0.95,
+                     target_failure_rate=None) -> dict:  # fmt: skip
+    """:func:`summarize_draws` of a finished :class:`MonteCarloResult`, with its timing."""
+    m = result.metrics
+    out = summarize_draws(result.controller, m.status, m.failure_step, schema.per_draw(m, settings), settings,
+                          tolerances, confidence, target_failure_rate)  # fmt: skip
     out.update(
         wall_time_s=result.wall_time_s,
         compile_time_s=result.compile_time_s,
@@ -62,12 +81,16 @@ def settings_dict(settings: SimSettings) -> dict:
     }
 
 
-def draws_table(result: MonteCarloResult, model, settings: SimSettings, disturbance: bool = False):
+def draws_table(result: MonteCarloResult, model, settings: SimSettings, disturbance: bool = False, pattern=None):
     """(header, rows) of draws.csv: one row per draw -- its sampled plant, then its results.
 
     Parameters are the TRUE values of the draw (kg, kg m^2, m). ``disturbance=True``
-    adds the true disturbance's non-zero offsets, amplitudes and phases. Final-window
-    metrics of a draw that failed before the window starts are left empty.
+    adds the true disturbance's non-zero offsets, amplitudes and phases: the terms that
+    are non-zero in ``pattern`` (the nominal disturbance, so that every chunk of a run has
+    the same columns), or when None in any of these draws. Final-window metrics of a draw
+    that failed before the window starts are left empty. ``result``: anything with the
+    ``controller``, ``indices``, ``draws`` and ``metrics`` of a
+    :class:`~rise_jax.batch.montecarlo.MonteCarloResult` (a chunk's result too).
     """
     m, p = result.metrics, result.draws.params
     status = np.asarray(m.status)
@@ -88,7 +111,7 @@ def draws_table(result: MonteCarloResult, model, settings: SimSettings, disturba
     for i in range(model.n_joints):
         cols += [(f"link{i + 1}_com_{a}_m", np.asarray(p.link_com)[:, i, j]) for j, a in enumerate("xyz")]
     if disturbance:
-        cols += _disturbance_columns(result.draws.disturbance, model.n_joints)
+        cols += _disturbance_columns(result.draws.disturbance, model.n_joints, pattern)
     header = ["controller", "draw"] + [name for name, _ in cols]
     rows = []
     for r in range(len(result.indices)):
@@ -105,17 +128,39 @@ def draws_table(result: MonteCarloResult, model, settings: SimSettings, disturba
     return header, rows
 
 
-def _disturbance_columns(d, n_joints: int) -> list:
+def _disturbance_columns(d, n_joints: int, pattern=None) -> list:
     offset, amp, phase = np.asarray(d.offset), np.asarray(d.amplitude), np.asarray(d.phase)
+    if pattern is None:
+        offset_on, amp_on = np.any(offset != 0, axis=0), np.any(amp != 0, axis=0)
+    else:
+        offset_on, amp_on = np.asarray(pattern.offset) != 0, np.asarray(pattern.amplitude) != 0
     cols = []
     for c, channel in enumerate(disturbance_channel_names(n_joints)):
-        if np.any(offset[:, c] != 0):
+        if offset_on[c]:
             cols.append((f"disturbance_{channel}_offset", offset[:, c]))
         for k in range(amp.shape[2]):
-            if np.any(amp[:, c, k] != 0):
+            if amp_on[c, k]:
                 cols.append((f"disturbance_{channel}_term{k + 1}_amplitude", amp[:, c, k]))
                 cols.append((f"disturbance_{channel}_term{k + 1}_phase_rad", phase[:, c, k]))
     return cols
+
+
+def csv_text(rows, header=None) -> str:
+    """draws.csv text of ``rows`` (after ``header`` when given)."""
+    buffer = io.StringIO(newline="")
+    writer = csv.writer(buffer)
+    if header is not None:
+        writer.writerow(header)
+    writer.writerows(rows)
+    return buffer.getvalue()
+
+
+def write_summary(out: Path, summary: dict, values: dict, ok: dict, settings: SimSettings,
+                  tolerance: float | None = None, title: str = "") -> None:  # fmt: skip
+    """summary.json and the histogram PNG from each controller's per-draw columns, each atomically."""
+    window = min(settings.final_window, settings.duration)
+    plot_histograms(values, ok, out / HISTOGRAM, window, tolerance=tolerance, title=title)
+    write_json(out / "summary.json", summary)
 
 
 def write_report(out: Path, summary: dict, results, model, settings: SimSettings, disturbance: bool,
@@ -131,9 +176,7 @@ def write_report(out: Path, summary: dict, results, model, settings: SimSettings
     write_text(out / "draws.csv", buffer.getvalue())
     values = {r.controller: schema.per_draw(r.metrics, settings) for r in results}
     ok = {r.controller: np.asarray(r.metrics.status) == OK for r in results}
-    window = min(settings.final_window, settings.duration)
-    plot_histograms(values, ok, out / HISTOGRAM, window, tolerance=tolerance, title=title)
-    write_json(out / "summary.json", summary)
+    write_summary(out, summary, values, ok, settings, tolerance, title)
 
 
 def plot_histograms(values: dict, ok: dict, path, window_s: float, tolerance=None, title: str = "") -> None:

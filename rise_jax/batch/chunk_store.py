@@ -61,8 +61,11 @@ class ChunkStore:
     folder but never writes to it.
     """
 
-    def __init__(self, folder, fingerprint: dict, writer: bool = True):
+    def __init__(self, folder, fingerprint: dict, writer: bool = True, resumed: bool = True):
         self.folder = Path(folder)
+        # A new run has no chunks of its own at the start; the files on disk then are the
+        # previous run's, which the writer removes (other processes may still see them).
+        self.resumed = resumed
         self.fingerprint = json.loads(json.dumps(_jsonable(fingerprint), sort_keys=True, allow_nan=False))
         self.writer = writer
 
@@ -72,7 +75,7 @@ class ChunkStore:
 
         Raises :class:`StoreMismatch` when resuming chunks of a run with another fingerprint.
         """
-        store = cls(folder, fingerprint, writer)
+        store = cls(folder, fingerprint, writer, resumed=resume)
         manifest = store.folder / MANIFEST
         if resume and manifest.exists():
             store.check()
@@ -102,7 +105,7 @@ class ChunkStore:
     def done(self, controller: str) -> list[int]:
         """First draw indices of the chunks of ``controller`` on disk, ascending."""
         folder = self._dir(controller)
-        if not folder.is_dir():
+        if not self.resumed or not folder.is_dir():
             return []
         return sorted(int(m.group(1)) for p in folder.iterdir() if (m := _CHUNK_FILE.match(p.name)))
 

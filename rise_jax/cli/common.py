@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import jax
 
+from rise_jax.batch.processes import DEFAULT_HEARTBEAT_S, DEFAULT_TIMEOUT_S
 from rise_jax.batch.uncertainty import UncertaintySpec
 from rise_jax.cli import (  # noqa: F401 -- defined with the standard library alone (rise_jax.cli)
     Command,
@@ -195,6 +196,19 @@ def add_output_flags(p: argparse.ArgumentParser) -> None:
         "--no-cache", action="store_true",
         help="do not use the persistent compilation cache (also: RISE_JAX_NO_CACHE=1)",
     )  # fmt: skip
+
+
+def add_process_flags(p: argparse.ArgumentParser) -> None:
+    """Several processes on JAX's distributed runtime (rise_jax.batch.processes; docs/cluster.md)."""
+    g = p.add_argument_group("several processes (jax.distributed; docs/cluster.md)")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="address of process 0, the same in every process")
+    g.add_argument("--num-processes", type=positive_int, default=None, metavar="N", help="processes in the run")
+    g.add_argument("--process-id", type=nonnegative_int, default=None, metavar="I", help="this process, 0 .. N-1")
+    g.add_argument("--cluster", action="store_true", help="read the processes from the cluster scheduler (e.g. SLURM)")
+    g.add_argument("--join-timeout", type=positive_int, default=DEFAULT_TIMEOUT_S, metavar="S",
+                   help=f"s to wait for every process to join (default {DEFAULT_TIMEOUT_S})")  # fmt: skip
+    g.add_argument("--heartbeat-timeout", type=positive_int, default=DEFAULT_HEARTBEAT_S, metavar="S",
+                   help=f"s of silence after which a process counts as dead and the run ends (default {DEFAULT_HEARTBEAT_S})")  # fmt: skip
 
 
 # --- loading -------------------------------------------------------------------------------

@@ -44,6 +44,7 @@ from importlib import metadata
 from pathlib import Path
 
 from rise_jax.batch.devices import device_count_warning, use_cpu_cores
+from rise_jax.batch.processes import is_writer, start_processes
 from rise_jax.cli import Command, UsageError, hold, take_warnings, warn
 from rise_jax.cli.cache import enable_compilation_cache, record_entries
 from rise_jax.files.output_files import LOCK_NAME, RUN_MARKER, FolderError, OutputFolder, write_json
@@ -240,6 +241,8 @@ def _run(command: Command, args, owns_process: bool = False, words: list[str] | 
     too_many = device_count_warning(requested)
     if too_many:
         warn(too_many)
+    if _start_processes(args) and not is_writer():
+        return _run_as_helper(command, args, owns_process)
     if command.output == "none":
         work = command.prepare(args)
         return work(None)
@@ -280,6 +283,26 @@ def _run(command: Command, args, owns_process: bool = False, words: list[str] | 
     finally:
         if folder is not None:
             folder.release()
+
+
+def _start_processes(args) -> bool:
+    """Join the other processes of a multi-process run (its flags: rise_jax.cli.common.add_process_flags)."""
+    if not hasattr(args, "coordinator"):
+        return False
+    try:
+        return start_processes(args.coordinator, args.num_processes, args.process_id, auto=args.cluster,
+                               timeout_s=args.join_timeout, heartbeat_s=args.heartbeat_timeout)  # fmt: skip
+    except (ValueError, RuntimeError) as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _run_as_helper(command: Command, args, owns_process: bool) -> int:
+    """A process other than 0 of a multi-process run: it computes its share and writes nothing
+    (process 0 claims, locks and writes the output folder)."""
+    _enable_cache(args.no_cache)
+    work = command.prepare(args)
+    take_warnings()  # process 0 prints them
+    return _work(work, Path(args.out), owns_process)
 
 
 def _enable_cache(no_cache: bool):

@@ -84,6 +84,7 @@ def add_arguments(p) -> None:
                    help="report how many clean draws show a failure rate below R, and whether this run does")  # fmt: skip
     p.add_argument("--resume", action="store_true", help="continue the run in --out, skipping the chunks on disk")
     common.add_output_flags(p)
+    common.add_process_flags(p)
 
 
 def _controllers(text: str) -> list[str]:
@@ -139,7 +140,8 @@ def prepare(args):
         rebuild_csv(csv_path, store, {c: store.done(c) for c in controllers})
         runs = []
         for controller in controllers:
-            common.say(f"{controller}: compiling…" if not store.done(controller) else f"{controller}: resuming…")
+            if writer:
+                common.say(f"{controller}: compiling…" if not store.done(controller) else f"{controller}: resuming…")
             runs.append(stream_controller(
                 store, csv_path, model, controller, nominal, gains[controller], scenario, spec, key, args.draws,
                 settings, args.chunk, mesh, first_draw=args.first_draw, disturbance=spec.randomises_disturbance,
@@ -153,9 +155,10 @@ def prepare(args):
                           settings, tolerance=tolerances.get(schema.TRUE_ERROR), title=title)  # fmt: skip
         if args.keep_worst:
             keep_worst(args, out, runs, model, nominal, gains, scenario, spec, settings, key)
-        for name, block in summary["controllers"].items():
-            print(_result_line(name, block))
-        print(f"-> {out}")
+        if writer:
+            for name, block in summary["controllers"].items():
+                print(_result_line(name, block))
+            print(f"-> {out}")
         return 0
 
     return work
@@ -219,13 +222,13 @@ def keep_worst(args, out: Path, results: list[ControllerRun], model, nominal, ga
             index = int(result.indices[pos])
             rerun = simulate(gains[result.controller], key, index)
             folder = out / "worst" / (result.controller if several else "") / f"draw_{index}"
-            folder.mkdir(parents=True, exist_ok=True)
             metrics = schema.rollout_dict(jax.tree.map(np.asarray, rerun.metrics), settings)
             metrics.update(
                 controller=result.controller, draw=index, rank=rank, seed=args.seed, key=f"fold_in(PRNGKey({args.seed}), {index})",
                 scenario=args.scenario, model=_model_record(args.model),
             )  # fmt: skip
             if jax.process_index() == 0:
+                folder.mkdir(parents=True, exist_ok=True)
                 write_json(folder / "metrics.json", metrics)
                 write_npz(folder / "trajectory.npz", {k: np.asarray(v) for k, v in rerun.trajectory._asdict().items()})
             rows.append({

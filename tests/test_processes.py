@@ -1,0 +1,97 @@
+"""Several processes on jax.distributed: two local processes with one CPU device each run
+the Monte Carlo of one process, and a run that loses a process ends within bounded time."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from cli_helpers import run_cli
+
+from rise_jax.batch.processes import check_processes
+from rise_jax.cli.main import main
+
+ARGV = ["montecarlo", "--scenario", "2", "--duration", "0.5", "--draws", "16", "--chunk", "8", "--seed", "3"]
+# Process 1 dies (SIGKILL) once its first chunk is done, while process 0 goes on to the next.
+DIES_AFTER_ONE_CHUNK = """
+import os, signal, sys
+from rise_jax.batch import chunk_store
+save = chunk_store.ChunkStore.save
+def dying_save(self, *args, **kwargs):
+    save(self, *args, **kwargs)
+    if os.environ.get("DIE") == "1":
+        os.kill(os.getpid(), signal.SIGKILL)
+chunk_store.ChunkStore.save = dying_save
+from rise_jax.cli.main import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start(out, process_id: int, port: int, extra=(), script=None, env_extra=None):
+    env = dict(os.environ, RISE_JAX_CPU_DEVICES="1", **(env_extra or {}))
+    flags = [*ARGV, "--out", str(out), "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
+             "--process-id", str(process_id), *extra]  # fmt: skip
+    command = [sys.executable, "-c", script, *flags] if script else [sys.executable, "-m", "rise_jax.cli.main", *flags]
+    return subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_two_processes_give_the_results_of_one(tmp_path, capsys):
+    port = _free_port()
+    procs = [_start(tmp_path / "two", i, port) for i in (0, 1)]
+    outputs = [p.communicate(timeout=600) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outputs[0][1][-2000:] + outputs[1][1][-2000:]
+    assert "/16 ok" in outputs[0][0]
+    assert " ok (" not in outputs[1][0]  # process 1 prints no result (gloo's own line aside) and writes no file
+    code, _, err = run_cli(main, [*ARGV, "--out", str(tmp_path / "one")], capsys)
+    assert code == 0, err
+    two, one = (json.loads((tmp_path / name / "summary.json").read_text()) for name in ("two", "one"))
+    assert two["status_counts"] == one["status_counts"] and two["devices"] == 2 and one["devices"] == 1
+    assert len(two["settings"]["devices"]) == 2
+    for name, stats in one["metrics"].items():
+        for stat, value in stats.items():
+            if value is not None:
+                np.testing.assert_allclose(two["metrics"][name][stat], value, rtol=1e-9, atol=1e-15, err_msg=name)
+    assert (tmp_path / "two" / "draws.csv").read_text().count("\n") == 17
+
+
+@pytest.mark.slow  # about 40 s: two processes compile, then one waits out the heartbeat
+def test_a_run_that_loses_a_process_ends_with_an_error_in_bounded_time(tmp_path):
+    port, start = _free_port(), time.monotonic()
+    extra = ["--heartbeat-timeout", "5", "--join-timeout", "60"]
+    procs = [_start(tmp_path / "lost", i, port, extra, DIES_AFTER_ONE_CHUNK, {"DIE": str(i)}) for i in (0, 1)]
+    outputs = [p.communicate(timeout=300) for p in procs]
+    elapsed = time.monotonic() - start
+    assert procs[1].returncode == -signal.SIGKILL
+    assert procs[0].returncode != 0, outputs[0][1][-2000:]
+    assert "distributed service detected fatal errors" in outputs[0][1]
+    assert elapsed < 240  # compile + one chunk + the 5 s heartbeat, far below the 300 s limit
+    assert not (tmp_path / "lost" / "summary.json").exists()
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"coordinator": "127.0.0.1:1234"}, "all three"),
+    ({"coordinator": "nohost", "num_processes": 2, "process_id": 0}, "HOST:PORT"),
+    ({"coordinator": "h:70000", "num_processes": 2, "process_id": 0}, "HOST:PORT"),
+    ({"coordinator": "h:1234", "num_processes": 2, "process_id": 2}, "0 .. 1"),
+    ({"auto": True, "process_id": 0}, "alone"),
+])  # fmt: skip
+def test_bad_process_flags_are_refused(kwargs, needle):
+    with pytest.raises(ValueError, match=needle):
+        check_processes(**kwargs)
+    assert check_processes() is False and check_processes("h:1", 1, 0) is True
+
+
+def test_bad_process_flags_exit_2_with_one_line(tmp_path, capsys):
+    code, _, err = run_cli(main, [*ARGV, "--out", str(tmp_path / "x"), "--coordinator", "127.0.0.1:1"], capsys)
+    assert code == 2 and "all three" in err and len(err.strip().splitlines()) == 1

@@ -12,7 +12,7 @@ Two measurements of ``rise-jax montecarlo``, each configuration in a fresh subpr
 
     python -m experiments.montecarlo_scaling --out experiments/outputs/mc_scaling
 
-writes scaling.json and prints one line per configuration.
+writes memory.json and processes.json and prints one line per configuration.
 """
 
 from __future__ import annotations
@@ -51,6 +51,11 @@ def _peak_rss_mb(command: list[str], env: dict) -> tuple[int, float, float]:
 
 def memory(out: Path, draws: list[int], duration: float, chunk: int) -> list[dict]:
     rows = []
+    # Compiling sets a high-water mark of its own (about 0.8 GB here): one run first fills
+    # the compilation cache, so that every measured run loads its program instead.
+    warm = ["--scenario", "2", "--duration", str(duration), "--draws", str(min(draws)), "--chunk", str(chunk),
+            "--out", str(out / "memory_warmup"), "--force"]  # fmt: skip
+    _peak_rss_mb(_command(warm), dict(os.environ))
     for n in draws:
         folder = out / f"memory_{n}"
         flags = ["--scenario", "2", "--duration", str(duration), "--draws", str(n), "--chunk", str(chunk),
@@ -101,22 +106,25 @@ def processes(out: Path, counts: list[int], draws: int, duration: float, chunk: 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True)
-    p.add_argument("--memory-draws", default="1000,10000")
+    p.add_argument("--memory-draws", default="1000,10000,100000")
     p.add_argument("--memory-duration", type=float, default=0.05)
     p.add_argument("--processes", default="1,2,4")
     p.add_argument("--draws", type=int, default=64)
     p.add_argument("--duration", type=float, default=2.0)
     p.add_argument("--chunk", type=int, default=16)
     p.add_argument("--skip-memory", action="store_true")
+    p.add_argument("--skip-processes", action="store_true")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     doc = {"cores": host_core_count(), "command": "python -m experiments.montecarlo_scaling " + " ".join(argv or sys.argv[1:])}
     if not args.skip_memory:
-        doc["memory"] = memory(out, [int(x) for x in args.memory_draws.split(",")], args.memory_duration, 256)
-    doc["processes"] = processes(out, [int(x) for x in args.processes.split(",")], args.draws, args.duration, args.chunk)
-    write_json(out / "scaling.json", doc)
-    print(f"-> {out / 'scaling.json'}")
+        rows = memory(out, [int(x) for x in args.memory_draws.split(",")], args.memory_duration, 256)
+        write_json(out / "memory.json", dict(doc, memory=rows))
+    if not args.skip_processes:
+        rows = processes(out, [int(x) for x in args.processes.split(",")], args.draws, args.duration, args.chunk)
+        write_json(out / "processes.json", dict(doc, processes=rows))
+    print(f"-> {out}")
     return 0
 
 

@@ -3,7 +3,7 @@
 A run writes each finished chunk of each controller to ``chunks/<controller>/<start>.npz``
 (atomically and fsynced: a file there is complete), holding the chunk's per-draw columns
 (status, failure step and every scalar metric) and its draws.csv rows. The run keeps
-only those columns in memory (about 200 bytes a draw), never the draws' plants or
+only those columns in memory (about 360 bytes a draw), never the draws' plants or
 per-axis metrics, so its memory stays small whatever the draw count.
 
 ``chunks/manifest.json`` records what the chunks belong to (the run's fingerprint:

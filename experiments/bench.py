@@ -32,7 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import rise_jax
-from rise_jax.batch.devices import host_core_count, shard_draws, use_cpu_cores
+from rise_jax.batch.devices import host_core_count, use_cpu_cores
+from rise_jax.batch.engine import shard_draws
 from rise_jax.batch.uncertainty import UncertaintySpec, make_batch_sampler, scale_params
 from rise_jax.cli.common import positive_float, positive_int
 from rise_jax.cli.main import Parser

@@ -43,7 +43,8 @@ def test_shard_draws_splits_over_two_devices(tmp_path):
         """
         import jax
         import numpy as np
-        from rise_jax.batch.devices import AXIS, draw_mesh, shard_draws
+        from rise_jax.batch.devices import AXIS, draw_mesh
+        from rise_jax.batch.engine import shard_draws
 
         devices = jax.devices()
         assert len(devices) == 2, devices

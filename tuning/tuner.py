@@ -15,10 +15,10 @@ from typing import NamedTuple
 
 import jax
 import numpy as np
-from jax.sharding import NamedSharding, PartitionSpec, SingleDeviceSharding
+from jax.sharding import SingleDeviceSharding
 
 from rise_jax.analysis.control_rate import coordinate_names, make_rate_factors
-from rise_jax.batch.devices import draw_mesh, shard_draws
+from rise_jax.batch.engine import Placement, shard_draws
 from rise_jax.batch.statistics import clopper_pearson
 from rise_jax.batch.uncertainty import UncertaintySpec, make_batch_sampler
 from rise_jax.loop import metrics as schema
@@ -177,7 +177,7 @@ class Tuner:
         self.scenario_fn = make_batch_evaluation(p.model, p.controller, eval_settings, p.loss) if family else None
         rate_axes = (0, None, None, Scenario(reference=0 if family else None, disturbance=0))
         self.heldout_rate_fn = jax.jit(jax.vmap(make_rate_factors(p.model, p.controller, eval_settings), in_axes=rate_axes))
-        self._replicated = NamedSharding(draw_mesh(), PartitionSpec())
+        self.placement = Placement()  # the one batch engine's placement (rise_jax.batch.engine), as Monte Carlo's
         self._single = SingleDeviceSharding(jax.devices()[0])
         self._called: set = set()  # (program, batch size) run so far; shared by with_config, like the functions
         self._set_streams()
@@ -212,7 +212,7 @@ class Tuner:
 
     def place(self, tree):
         """``tree`` (z or gains) replicated over the draw mesh: one signature for every iterate."""
-        return jax.device_put(tree, self._replicated)
+        return self.placement.replicate(tree)
 
     def first_call(self, program: str, count: int) -> bool:
         """True the first time ``program`` runs on ``count`` draws (it compiles then)."""
@@ -293,7 +293,8 @@ class Tuner:
         draws, keys, scenario = self.training_draws(iteration)
         self.rollouts += self.config.draws
         p = self.problem
-        costs, _ = self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys)
+        costs, _ = self.placement.gather(
+            self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys))
         cost = float(aggregate(costs, p.loss)[0])
         if self.stability_fn is not None:
             cost += float(np.mean(stability_penalty(*self.stability(self.param.to_z(gains), iteration, exact=True), p.loss)[0]))
@@ -307,10 +308,11 @@ class Tuner:
         p = self.problem
         if self.config.count_evaluations:
             self.rollouts += self.config.heldout_draws
-        costs, m = self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys)
-        report = heldout_report(np.asarray(costs), m, p.settings)
-        factors = np.asarray(self.heldout_rate_fn(draws.params, p.nominal, self.place(gains),
-                                                  scenario._replace(disturbance=draws.disturbance)))  # fmt: skip
+        costs, m = self.placement.gather(
+            self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys))
+        report = heldout_report(costs, m, p.settings)
+        factors = self.placement.gather(self.heldout_rate_fn(draws.params, p.nominal, self.place(gains),
+                                                             scenario._replace(disturbance=draws.disturbance)))  # fmt: skip
         worst = factors.max(axis=0)
         report["max_control_rate_factor"] = float(worst.max())
         report["max_control_rate_factor_at"] = coordinate_names(p.model.n_joints)[int(np.argmax(worst))]
@@ -322,7 +324,7 @@ class Tuner:
         draws, keys, scenario = self._draws(stream, self.config.heldout_draws)
         p = self.problem
         _, m = self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys)
-        return np.asarray(m.status)
+        return self.placement.gather(m.status)
 
     @staticmethod
     def status_counts(status) -> dict:
@@ -334,8 +336,9 @@ class Tuner:
             return None
         p = self.problem
         draws, keys = _draw_set(self.sampler, self.config.seed, HELD_OUT_STREAM, self.config.heldout_draws)[:2]
-        costs, m = self.scenario_fn(self.place(gains), p.nominal, draws.params, p.scenario, draws.disturbance, keys)
-        return heldout_report(np.asarray(costs), m, p.settings)
+        costs, m = self.placement.gather(
+            self.scenario_fn(self.place(gains), p.nominal, draws.params, p.scenario, draws.disturbance, keys))
+        return heldout_report(costs, m, p.settings)
 
 
 def _draw_set(sampler, seed: int, stream: int, count: int, scenario=None, family=None, dtype=np.float64,

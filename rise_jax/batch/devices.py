@@ -85,21 +85,3 @@ def draw_mesh(devices=None) -> Mesh:
 
     devices = jax.devices() if devices is None else list(devices)
     return Mesh(np.asarray(devices), (AXIS,))
-
-
-def shard_draws(tree, mesh: Mesh | None = None):
-    """``tree``'s leaves split along axis 0 over ``mesh`` (default :func:`draw_mesh`).
-
-    When the leading size is not a multiple of the mesh size the tree is returned as it
-    is (one device runs it), so callers need not pad.
-    """
-    import jax
-    import numpy as np
-    from jax.sharding import NamedSharding, PartitionSpec
-
-    mesh = draw_mesh() if mesh is None else mesh
-    size = int(mesh.devices.size)
-    leaves = jax.tree.leaves(tree)
-    if size == 1 or not leaves or any(np.ndim(x) == 0 or np.shape(x)[0] % size for x in leaves):
-        return tree
-    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec(AXIS)))

@@ -12,7 +12,8 @@ therefore the results -- do not depend on the chunk size or the number of device
 runs of several controllers with the same seed see the same plants (paired comparison).
 
 **Sharding.** The draw axis of each chunk is split over a 1-D :class:`jax.sharding.Mesh`
-(axis ``"draws"``, default: all of ``jax.devices()``) with ``NamedSharding``; nominal
+(axis ``"draws"``, default: all of ``jax.devices()``) by the one batch engine
+(:mod:`rise_jax.batch.engine`, which the tuner's batches use too); nominal
 parameters, gains and reference are replicated. A chunk is padded up to a multiple of the
 device count (the padding draws are the next indices of the stream, computed and
 dropped), so one compiled program serves every chunk. With one device this is a plain
@@ -44,9 +45,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh
 
-from rise_jax.batch.devices import AXIS, draw_mesh, host_core_count
+from rise_jax.batch.devices import draw_mesh, host_core_count
+from rise_jax.batch.engine import Placement, key_parts
 from rise_jax.batch.uncertainty import Draw, UncertaintySpec, make_sampler
 from rise_jax.loop.metrics import TRUE_ERROR, per_draw
 from rise_jax.loop.realism import realism_for_key
@@ -98,8 +100,8 @@ class BatchRollout:
             vehicle = realism_for_key(settings.realism, model, draw.params.base_mass.dtype, draw.noise_key)
             return rollout(draw.params, nominal, gains, scenario, key=draw.noise_key, realism_params=vehicle).metrics
 
-        self.split = NamedSharding(self.mesh, PartitionSpec(AXIS))
-        self.replicated = NamedSharding(self.mesh, PartitionSpec())
+        self.placement = Placement(self.mesh)
+        self.split, self.replicated = self.placement.split_sharding, self.placement.replicated
         shardings = (self.split, self.replicated, self.replicated, self.replicated)
         batched = jax.vmap(one, in_axes=(0, None, None, None))
         self.jitted = jax.jit(batched, in_shardings=shardings, out_shardings=self.split)
@@ -111,8 +113,7 @@ class BatchRollout:
 
     def _inputs(self, draws, nominal, gains, reference):
         dtype = jnp.asarray(nominal.base_mass).dtype
-        place = lambda tree, sharding: jax.tree.map(lambda x: _place(x, sharding, dtype), tree)  # noqa: E731
-        return place(draws, self.split), *place((nominal, gains, reference), self.replicated)
+        return self.placement.split(draws, dtype), *self.placement.replicate((nominal, gains, reference), dtype)
 
     def compile(self, draws, nominal, gains, reference) -> float:
         """Compile for these input shapes (if not yet); returns the seconds it took (0 if cached)."""
@@ -140,20 +141,6 @@ def make_batch_rollout(model, controller: str, settings: SimSettings, mesh: Mesh
 def _signature(args):
     leaves, treedef = jax.tree.flatten(args)
     return treedef, tuple((x.shape, str(x.dtype)) for x in leaves)
-
-
-def _place(x, sharding, dtype):
-    """A global jax.Array with ``sharding`` (floats cast to ``dtype``); multi-host safe."""
-    if (
-        isinstance(x, jax.Array)
-        and x.sharding == sharding
-        and (x.dtype == dtype or not jnp.issubdtype(x.dtype, jnp.floating))
-    ):
-        return x
-    x = np.asarray(x)
-    if np.issubdtype(x.dtype, np.floating):
-        x = x.astype(dtype)
-    return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
 
 
 class ChunkProgress(NamedTuple):
@@ -196,31 +183,6 @@ class MonteCarloResult(NamedTuple):
     def draws_per_second(self) -> float:
         """Throughput of the compiled program: draws / run_time_s."""
         return len(self.indices) / self.run_time_s if self.run_time_s > 0 else float("nan")
-
-
-def _key_parts(key):
-    """(raw key data, impl or None): typed keys travel as their uint32 data through jit."""
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        return np.asarray(jax.random.key_data(key)), jax.random.key_impl(key)
-    return np.asarray(key), None
-
-
-def _global(tree, sharding):
-    """Host arrays -> global jax.Arrays with ``sharding`` (multi-host safe)."""
-
-    def put(x):
-        x = np.asarray(x)
-        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
-
-    return jax.tree.map(put, tree)
-
-
-def _to_host(tree):
-    if jax.process_count() == 1:
-        return jax.tree.map(np.asarray, tree)
-    from jax.experimental import multihost_utils
-
-    return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
 
 
 MAX_DRAW_INDEX = 2**32  # draw indices are uint32 (jax.random.fold_in's data)
@@ -282,12 +244,13 @@ def montecarlo_chunks(
         mesh = batch_rollout.mesh
     mesh = draw_mesh() if mesh is None else mesh
     size = chunk_size(chunk, n_draws, mesh.devices.size)
-    split, same = NamedSharding(mesh, PartitionSpec(AXIS)), NamedSharding(mesh, PartitionSpec())
+    placement = Placement(mesh)
+    split, same = placement.split_sharding, placement.replicated
     dtype = jnp.asarray(nominal.base_mass).dtype
     cast = lambda tree: jax.tree.map(lambda x: np.asarray(x, dtype), tree)  # noqa: E731
     nominal, gains = cast(nominal), cast(gains)
     scenario = Scenario(*(cast(s) for s in scenario))
-    key_data, impl = _key_parts(key)
+    key_data, impl = key_parts(key)
     sample = make_sampler(nominal, scenario.disturbance, spec)
 
     def sample_chunk(data, indices):
@@ -298,7 +261,7 @@ def montecarlo_chunks(
     runner = BatchRollout(model, controller, settings, mesh) if batch_rollout is None else batch_rollout
     if runner.controller != controller:
         raise ValueError(f"batch_rollout runs {runner.controller!r}, not {controller!r}")
-    key_global = _global(key_data, same)
+    key_global = placement.replicate(key_data)
     end = first_draw + n_draws
     compiled = False
     for start in chunk_starts(first_draw, n_draws, size):
@@ -307,12 +270,12 @@ def montecarlo_chunks(
         # Padding draws are the next indices of the stream (computed and dropped); past the
         # last 32-bit index they wrap around, which only the dropped lanes see.
         indices = (np.arange(start, start + size, dtype=np.uint64) % MAX_DRAW_INDEX).astype(np.uint32)
-        draws = sampler(key_global, _global(indices, split))
+        draws = sampler(key_global, placement.split(indices))
         compile_s = 0.0
         if not compiled:
             compile_s, compiled = runner.compile(draws, nominal, gains, scenario.reference), True
         metrics = runner(draws, nominal, gains, scenario.reference)
-        draws_host, metrics_host = _to_host((draws, metrics))
+        draws_host, metrics_host = placement.gather((draws, metrics))
         keep = min(size, end - start)
         yield ChunkResult(
             controller=controller,

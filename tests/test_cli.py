@@ -15,6 +15,7 @@ import pytest
 from cli_helpers import run_cli, write_file
 
 import rise_jax
+from rise_jax.cli.common import uses_float32
 from rise_jax.cli.main import main
 from rise_jax.files.output_files import LOCK_NAME, RUN_MARKER
 
@@ -269,3 +270,10 @@ def test_sigterm_stops_a_run_cleanly(tmp_path):
     assert not (out / LOCK_NAME).exists()  # the lock is released
     assert not list(out.glob(".*.tmp"))  # no half-written file
     assert json.loads((out / RUN_MARKER).read_text())["finished"] is False
+
+
+def test_precision_defaults_to_float64_on_cpus_and_float32_on_accelerators(tmp_path, capsys):
+    assert uses_float32(False, False, "cpu") is False and uses_float32(False, False, "gpu") is True
+    assert uses_float32(True, False, "cpu") is True and uses_float32(False, True, "gpu") is False
+    code, _, err = run_cli(main, ["simulate", "--float32", "--float64", "--out", str(tmp_path / "x")], capsys)
+    assert code == 2 and "--float64" in err and len(err.strip().splitlines()) == 1

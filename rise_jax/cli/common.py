@@ -133,7 +133,10 @@ def add_problem_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default=None, help="model file, TOML or URDF (default: the paper's arm)")
     p.add_argument("--no-disturbance", action="store_true", help="drop the scenario's disturbance")
     p.add_argument("--duration", type=positive_float, default=None, help="s (default: the scenario file's, else 15)")
-    p.add_argument("--float32", action="store_true", help="simulate in float32 (default float64)")
+    precision = p.add_mutually_exclusive_group()
+    precision.add_argument("--float32", action="store_true",
+                           help="simulate in float32 (default: float64 on CPUs, float32 on GPUs and TPUs)")  # fmt: skip
+    precision.add_argument("--float64", action="store_true", help="simulate in float64, also on an accelerator")
 
 
 def add_rollout_flags(p: argparse.ArgumentParser) -> None:
@@ -222,7 +225,17 @@ def usage(fn: Callable, *args, **kwargs):
         raise UsageError(str(exc)) from None
 
 
+def uses_float32(float32: bool, float64: bool, backend: str) -> bool:
+    """The precision a command runs in: the flag given, else float64 on CPUs and float32 on
+    accelerators (where float64 is many times slower; docs/results.md checks float32's errors)."""
+    if float32 or float64:
+        return bool(float32)
+    return backend != "cpu"
+
+
 def configure_precision(args) -> None:
+    """Resolve ``args.float32`` (:func:`uses_float32`) and set JAX's precision to it."""
+    args.float32 = uses_float32(args.float32, getattr(args, "float64", False), jax.default_backend())
     jax.config.update("jax_enable_x64", not args.float32)
 
 

@@ -135,3 +135,23 @@ def test_bad_stream_flags_exit_2_with_one_line(tmp_path, capsys, argv, needle):
     code, _, err = run_cli(main, [*COMMON, *argv, "--out", str(tmp_path / "bad")], capsys)
     assert code == 2 and needle in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_chunk_cut_short_is_run_again_and_a_damaged_one_is_one_line(uninterrupted, tmp_path, capsys):
+    out = tmp_path / "damaged"
+    argv = [*COMMON, "--target-failure-rate", "0.01", "--out", str(out)]
+    assert run_cli(main, argv, capsys)[0] == 0
+    chunk = out / "chunks" / "rise" / "0000000004.npz"
+    chunk.write_bytes(chunk.read_bytes()[:100])  # cut short: no zip directory, so not done
+    code, _, err = run_cli(main, [*argv, "--resume"], capsys)
+    assert code == 0, err
+    assert (out / "draws.csv").read_bytes() == (uninterrupted / "draws.csv").read_bytes()
+    assert _summary(out)["draws_run"] == CHUNK
+    data = bytearray(chunk.read_bytes())
+    data[40:400] = bytes(360)  # zeros inside the file: its directory is intact, its data is not
+    chunk.write_bytes(bytes(data))
+    code, _, err = run_cli(main, [*argv, "--resume"], capsys)
+    # one error line (after the inputs' warnings, which the run printed when it started)
+    assert code == 2 and err.count("error:") == 1
+    line = err.strip().splitlines()[-1]
+    assert "cannot be read" in line and "0000000004.npz" in line and "--resume" in line

@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,10 @@ _CSV_KEY, _INDICES_KEY = "__csv__", "__indices__"
 
 class StoreMismatch(ValueError):
     """The chunks on disk belong to another run (one line naming what differs)."""
+
+
+class DamagedChunk(StoreMismatch):
+    """A chunk file that cannot be read (one line naming it and what to do)."""
 
 
 def digest(*trees) -> str:
@@ -107,7 +112,10 @@ class ChunkStore:
         folder = self._dir(controller)
         if not self.resumed or not folder.is_dir():
             return []
-        return sorted(int(m.group(1)) for p in folder.iterdir() if (m := _CHUNK_FILE.match(p.name)))
+        # A file whose zip directory is missing (cut short outside this program: the writes
+        # here are atomic) is not done: the run computes that chunk again.
+        return sorted(int(m.group(1)) for p in folder.iterdir()
+                      if (m := _CHUNK_FILE.match(p.name)) and zipfile.is_zipfile(p))  # fmt: skip
 
     def save(self, controller: str, start: int, indices, columns: dict, csv_text: str) -> None:
         """One finished chunk: its draw indices, per-draw columns and draws.csv rows."""
@@ -121,10 +129,17 @@ class ChunkStore:
         write_npz(folder / f"{start:010d}.npz", arrays, fsync=True)
 
     def load(self, controller: str, start: int) -> tuple[np.ndarray, dict, str]:
-        """(indices, columns, csv_text) of one stored chunk."""
-        with np.load(self._dir(controller) / f"{start:010d}.npz", allow_pickle=False) as f:
-            columns = {name: f[name] for name in f.files if name not in (_CSV_KEY, _INDICES_KEY)}
-            return f[_INDICES_KEY], columns, f[_CSV_KEY].tobytes().decode("utf-8")
+        """(indices, columns, csv_text) of one stored chunk; :class:`DamagedChunk` when it cannot be read."""
+        path = self._dir(controller) / f"{start:010d}.npz"
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                columns = {name: f[name] for name in f.files if name not in (_CSV_KEY, _INDICES_KEY)}
+                return f[_INDICES_KEY], columns, f[_CSV_KEY].tobytes().decode("utf-8")
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
+            raise DamagedChunk(
+                f"the chunk file {path} cannot be read ({type(exc).__name__}); delete it and run "
+                "again with --resume to compute that chunk again"
+            ) from None
 
 
 def _jsonable(x):

@@ -27,7 +27,7 @@ import jax
 import numpy as np
 
 from rise_jax.batch.chunk_store import FOLDER as CHUNKS_FOLDER
-from rise_jax.batch.chunk_store import ChunkStore, digest
+from rise_jax.batch.chunk_store import ChunkStore, StoreMismatch, digest
 from rise_jax.batch.montecarlo import (
     check_draw_range, chunk_size, draw_mesh, estimate_seconds, make_draw_simulator, rank_worst,
 )  # fmt: skip
@@ -137,18 +137,11 @@ def prepare(args):
         writer = jax.process_index() == 0
         store = common.usage(ChunkStore.open, out / CHUNKS_FOLDER, fingerprint, resume=args.resume, writer=writer)
         csv_path = out / "draws.csv"
-        rebuild_csv(csv_path, store, {c: store.done(c) for c in controllers})
-        runs = []
-        for controller in controllers:
-            if writer:
-                common.say(f"{controller}: compiling…" if not store.done(controller) else f"{controller}: resuming…")
-            runs.append(stream_controller(
-                store, csv_path, model, controller, nominal, gains[controller], scenario, spec, key, args.draws,
-                settings, args.chunk, mesh, first_draw=args.first_draw, disturbance=spec.randomises_disturbance,
-                on_chunk=_progress(controller),
-            ))  # fmt: skip
+        try:
+            runs = _stream(store, csv_path, writer, key)
+        except StoreMismatch as exc:  # a chunk file damaged outside this program
+            raise common.UsageError(str(exc)) from None
         summary = build_summary(args, spec, tolerances, runs, settings, gains)
-        rebuild_csv(csv_path, store, {run.controller: run_chunks(run) for run in runs})
         if writer:
             title = f"scenario {args.scenario}, {spec.distribution} {spec.magnitude:g}, {args.draws} draws"
             write_summary(out, summary, {r.controller: r.values for r in runs}, {r.controller: r.ok for r in runs},
@@ -160,6 +153,21 @@ def prepare(args):
                 print(_result_line(name, block))
             print(f"-> {out}")
         return 0
+
+    def _stream(store, csv_path, writer, key):
+        """Every controller's chunks run or loaded, draws.csv rebuilt in order (a damaged chunk: DamagedChunk)."""
+        rebuild_csv(csv_path, store, {c: store.done(c) for c in controllers})
+        runs = []
+        for controller in controllers:
+            if writer:
+                common.say(f"{controller}: compiling…" if not store.done(controller) else f"{controller}: resuming…")
+            runs.append(stream_controller(
+                store, csv_path, model, controller, nominal, gains[controller], scenario, spec, key, args.draws,
+                settings, args.chunk, mesh, first_draw=args.first_draw, disturbance=spec.randomises_disturbance,
+                on_chunk=_progress(controller),
+            ))  # fmt: skip
+        rebuild_csv(csv_path, store, {run.controller: run_chunks(run) for run in runs})
+        return runs
 
     return work
 

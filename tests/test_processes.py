@@ -16,7 +16,9 @@ from cli_helpers import run_cli
 from rise_jax.batch.processes import check_processes
 from rise_jax.cli.main import main
 
-ARGV = ["montecarlo", "--scenario", "2", "--duration", "0.5", "--draws", "16", "--chunk", "8", "--seed", "3"]
+# The settings of tests/test_montecarlo_cli.py (its one-device program is reused), 16 draws.
+ARGV = ["montecarlo", "--scenario", "2", "--duration", "0.3", "--draws", "16", "--chunk", "4", "--seed", "42",
+        "--com-offset", "0.005", "--disturbance-amplitude", "0.2", "--disturbance-phase", "0.3"]  # fmt: skip
 # Process 1 dies (SIGKILL) once its first chunk is done, while process 0 goes on to the next.
 DIES_AFTER_ONE_CHUNK = """
 import os, signal, sys

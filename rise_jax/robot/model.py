@@ -12,11 +12,13 @@ Loading it gives two objects:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -92,7 +94,16 @@ class ArmModel:
 
 
 def paper_model() -> tuple[ArmModel, PhysicalParams]:
-    """The seed paper's arm (Table I), shipped as ``rise_jax/data/paper_arm.toml``."""
+    """The seed paper's arm (Table I), shipped as ``rise_jax/data/paper_arm.toml``.
+
+    Read once per precision: the model is frozen and its parameters are immutable JAX
+    arrays, so every caller can share them (a command asks for it more than once).
+    """
+    return _paper_model(bool(jax.config.jax_enable_x64))
+
+
+@functools.lru_cache(maxsize=2)
+def _paper_model(x64: bool) -> tuple[ArmModel, PhysicalParams]:
     with resources.as_file(resources.files("rise_jax.data") / PAPER_MODEL_FILE) as path:
         return load_model(path)
 

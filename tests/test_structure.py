@@ -112,7 +112,7 @@ def test_the_checker_sees_a_cycle_and_an_upward_import(tmp_path):
     assert list(_imports(planted)) == [("tuning.optimize.Tuner", 2, True), ("tuning.optimize", 2, True)]
 
 
-# The folders of rise_jax/ in the order the README's layout lists them: a module imports
+# The folders of rise_jax/ in the order docs/model.md's code layout lists them: a module imports
 # only from its own folder and the folders before it (files at the top of the package,
 # simulation.py, sit after reports; the package __init__ and cli come last).
 FOLDER_ORDER = ("files", "physics", "robot", "scenarios", "controllers", "loop", "batch", "analysis", "reports",

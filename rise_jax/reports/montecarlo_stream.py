@@ -95,15 +95,12 @@ def stream_controller(
     start_time = time.perf_counter()
     size = chunk_size(chunk, n_draws, mesh.devices.size)
     starts = chunk_starts(first_draw, n_draws, size)
-    stored = set(store.done(controller)) & set(starts)
     parts: dict[int, tuple] = {}
-    for start in sorted(stored):
+    for start in sorted(set(store.done(controller)) & set(starts)):
         indices, columns, _ = store.load(controller, start)
         expected = np.arange(start, min(start + size, first_draw + n_draws))
-        if not np.array_equal(indices, expected):  # a chunk of another chunking: run it again
-            stored.discard(start)
-            continue
-        parts[start] = (indices, columns)
+        if np.array_equal(indices, expected):  # else a chunk of another chunking: run it again
+            parts[start] = (indices, columns)
     loaded = sum(len(parts[s][0]) for s in parts)
     done, ok = loaded, sum(int(np.sum(parts[s][1][STATUS] == OK)) for s in parts)
     compile_s, ran = 0.0, 0

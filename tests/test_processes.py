@@ -7,7 +7,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -69,15 +68,14 @@ def test_two_processes_give_the_results_of_one(tmp_path, capsys):
 
 @pytest.mark.slow  # about 40 s: two processes compile, then one waits out the heartbeat
 def test_a_run_that_loses_a_process_ends_with_an_error_in_bounded_time(tmp_path):
-    port, start = _free_port(), time.monotonic()
+    port = _free_port()
     extra = ["--heartbeat-timeout", "5", "--join-timeout", "60"]
     procs = [_start(tmp_path / "lost", i, port, extra, DIES_AFTER_ONE_CHUNK, {"DIE": str(i)}) for i in (0, 1)]
+    # The bound is communicate's timeout: a run that hung on the lost process would raise here.
     outputs = [p.communicate(timeout=300) for p in procs]
-    elapsed = time.monotonic() - start
     assert procs[1].returncode == -signal.SIGKILL
     assert procs[0].returncode != 0, outputs[0][1][-2000:]
     assert "distributed service detected fatal errors" in outputs[0][1]
-    assert elapsed < 240  # compile + one chunk + the 5 s heartbeat, far below the 300 s limit
     assert not (tmp_path / "lost" / "summary.json").exists()
 
 

@@ -17,6 +17,10 @@ files the new json no longer names are removed after it, so a crash at any momen
 
 JSON has no NaN or infinity: such numbers are stored as the strings "nan", "inf" and
 "-inf" and read back as floats.
+
+In a run of several processes (``rise_jax.batch.processes``) every process computes the
+same iterates; only process 0 writes (``RunFiles(..., writer=False)`` in the others, which
+still read a checkpoint to resume from, so the folder must be visible to every process).
 """
 
 from __future__ import annotations
@@ -118,11 +122,13 @@ class RunFiles:
 
     has_checkpoint = staticmethod(has_checkpoint)
 
-    def __init__(self, out, controller: str, control: dict | None = None):
+    def __init__(self, out, controller: str, control: dict | None = None, writer: bool = True):
         # control: the gains files' "control" entry (rise_jax.controllers.gains.CONTROL_KEYS), the
-        # command filter the gains are tuned with, so each file flies as it was tuned
-        self.out, self.controller, self.control = Path(out), controller, control
-        self.out.mkdir(parents=True, exist_ok=True)
+        # command filter the gains are tuned with, so each file flies as it was tuned.
+        # writer False: a process other than 0 of a multi-process run, which writes nothing.
+        self.out, self.controller, self.control, self.writer = Path(out), controller, control, writer
+        if writer:
+            self.out.mkdir(parents=True, exist_ok=True)
 
     @property
     def checkpoint(self) -> Path:
@@ -132,6 +138,8 @@ class RunFiles:
         return CheckpointError(f"checkpoint {self.checkpoint} is unreadable ({why}); delete it and start without --resume")
 
     def write_history(self, history: list[dict]) -> None:
+        if not self.writer:
+            return
         buffer = io.StringIO()
         writer = csv.DictWriter(buffer, fieldnames=HISTORY_FIELDS, lineterminator="\n")
         writer.writeheader()
@@ -139,14 +147,20 @@ class RunFiles:
         write_text(self.out / "history.csv", buffer.getvalue())
 
     def write_best(self, gains: dict) -> None:
+        if not self.writer:
+            return
         save_gains(self.out / "best_gains.json", self.controller, gains, self.control)  # atomic
 
     def write_start(self, gains: dict) -> None:
         """start_gains.json: where the optimiser starts, after the control-rate restoration."""
+        if not self.writer:
+            return
         save_gains(self.out / "start_gains.json", self.controller, gains, self.control)
 
     def save_checkpoint(self, doc: dict, arrays: dict) -> None:
         """Arrays file first, then checkpoint.json (the commit point), both fsynced."""
+        if not self.writer:
+            return
         buffer = io.BytesIO()
         np.savez(buffer, **{k: np.asarray(v) for k, v in arrays.items()})
         data = buffer.getvalue()

@@ -17,6 +17,8 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+import jax
+
 from rise_jax.loop import metrics as schema
 from rise_jax.cli import common
 from rise_jax.analysis.control_rate import CONTROL_RATE_LIMIT
@@ -24,6 +26,7 @@ from rise_jax.controllers.gains import control_of, save_gains, theorem2_violatio
 from rise_jax.files.output_files import write_figure, write_json
 from rise_jax.scenarios.scenario_family import default_family, load_family
 from rise_jax.scenarios.tool_family import Rejections
+from rise_jax.batch.processes import is_writer
 from rise_jax.batch.statistics import failures_allowed, success_lower_bound
 from tuning.lemma2 import lemma2_floors
 from tuning.loss import LossConfig
@@ -121,6 +124,7 @@ def add_arguments(p) -> None:
                    help="also rematerialise every step in the backward pass (least memory, slower)")  # fmt: skip
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     common.add_output_flags(p)
+    common.add_process_flags(p)
 
 
 def prepare(args):
@@ -137,6 +141,7 @@ def prepare(args):
             f"no failure the 95 % lower bound is {success_lower_bound(args.validate_draws, args.validate_draws):.4%}; "
             f"use at least {math.ceil(math.log(0.05) / math.log(args.target_success))} draws"
         )
+    _check_split_over_processes(args)
     if args.enforce_lemma2 and args.controller != "rise":
         raise common.UsageError(f"--enforce-lemma2 applies to the RISE controller only, not {args.controller}")
     model, nominal, scenario, duration = common.load_problem(args)
@@ -174,6 +179,11 @@ def prepare(args):
     common.usage(GainParametrization, args.controller, gains, frozen=frozen, bounds=bounds)  # names, bounds
 
     def work(out: Path) -> int:
+        # Several processes (rise_jax.batch.processes): each computes its share of every batch
+        # and the same iterates; process 0 alone prints and writes.
+        writer = is_writer()
+        say = common.say if writer else _quiet
+        show = print if writer else _quiet
         lemma2 = None
         floors = bounds
         if args.enforce_lemma2:
@@ -185,32 +195,33 @@ def prepare(args):
         )  # fmt: skip
         violations = theorem2_violations(args.controller, gains, model.n_joints)
         if violations and not args.enforce_theorem2:
-            print(f"note: initial gains violate Theorem 2's 2*Lambda_2 > 1 on {', '.join(violations)} "
+            show(f"note: initial gains violate Theorem 2's 2*Lambda_2 > 1 on {', '.join(violations)} "
                   "(--enforce-theorem2 keeps it)")  # fmt: skip
         if param.projected:
-            print(f"initial gains projected into their bounds on: {', '.join(sorted(set(param.projected)))}")
+            show(f"initial gains projected into their bounds on: {', '.join(sorted(set(param.projected)))}")
         start = time.perf_counter()
         if family is not None and family.end_effector is not None:
-            common.say("sampling the family's tool paths: inverse kinematics for every draw (compiling…)")
+            say("sampling the family's tool paths: inverse kinematics for every draw (compiling…)")
         tuner = Tuner(problem, config, param)
-        files = RunFiles(out, args.controller, control_of(settings.control))
+        files = RunFiles(out, args.controller, control_of(settings.control), writer=writer)
         try:
-            result = common.usage(run_tuning, tuner, files, resume=args.resume, log=common.say)
+            result = common.usage(run_tuning, tuner, files, resume=args.resume, log=say)
         except KeyboardInterrupt:
-            common.say(f"stopped: best gains so far in {out / 'best_gains.json'}; continue with --resume")
+            say(f"stopped: best gains so far in {out / 'best_gains.json'}; continue with --resume")
             raise
         wall = time.perf_counter() - start
         final, validation = result["best_gains"], None
         if args.validate_draws:
             validation = validate_and_back_off(tuner, gains, final, args.validate_draws, args.target_success,
-                                               log=common.say)  # fmt: skip
+                                               log=say)  # fmt: skip
             final = validation.pop("gains")
             if not validation["reached"]:
                 best = max((p["lower_bound"] or 0.0) for p in validation["points"])
-                common.say(f"no point on the line back to the initial gains shows a success rate of "
+                say(f"no point on the line back to the initial gains shows a success rate of "
                            f"{args.target_success:g} on {args.validate_draws} draws (best lower bound {best:.4%}); "
                            f"gains.json holds the tuned gains")  # fmt: skip
-        save_gains(out / "gains.json", args.controller, final, files.control)
+        if writer:
+            save_gains(out / "gains.json", args.controller, final, files.control)
         report = {
             "controller": args.controller,
             "method": args.method,
@@ -244,6 +255,8 @@ def prepare(args):
         if lemma2 is not None:
             projected = {k: v for k, v in param.projected_entries.items() if k in ("Lambda_u3", "Lambda_f3")}
             report["lemma2"] = dict(lemma2, projected=projected)
+        if not writer:
+            return 0
         write_json(out / "report.json", _json_safe(report))
         plot_learning_curves(out / "history.csv", out / "learning_curves.png", title=f"{args.controller} / {args.method}")
         i, t = report["initial"], report["tuned"]
@@ -263,6 +276,21 @@ def prepare(args):
         return 0
 
     return work
+
+
+def _check_split_over_processes(args) -> None:
+    """Several processes split every batch over all their devices, so each batch must split evenly."""
+    if jax.process_count() == 1:
+        return
+    n = jax.device_count()
+    for flag, count in (("--draws", args.draws), ("--heldout-draws", args.heldout_draws)):
+        if count % n:
+            raise common.UsageError(f"{flag} {count} does not split over the {n} devices of the "
+                                    f"{jax.process_count()} processes; use a multiple of {n}")  # fmt: skip
+
+
+def _quiet(*_args, **_kwargs) -> None:
+    """The log of a process other than 0: process 0 prints for the run."""
 
 
 def _stability_weight(given, settings) -> float:

@@ -178,7 +178,9 @@ class Tuner:
         rate_axes = (0, None, None, Scenario(reference=0 if family else None, disturbance=0))
         self.heldout_rate_fn = jax.jit(jax.vmap(make_rate_factors(p.model, p.controller, eval_settings), in_axes=rate_axes))
         self.placement = Placement()  # the one batch engine's placement (rise_jax.batch.engine), as Monte Carlo's
-        self._single = SingleDeviceSharding(jax.devices()[0])
+        # This process's first device: the sampled-loop program runs whole on it, in every
+        # process of a multi-process run alike (its inputs are this process's copies).
+        self._single = SingleDeviceSharding(jax.local_devices()[0])
         self._called: set = set()  # (program, batch size) run so far; shared by with_config, like the functions
         self._set_streams()
         self.rollouts = 0
@@ -226,25 +228,28 @@ class Tuner:
         """The smooth sign's width at ``iteration``, as a scalar of z's dtype (a traced argument)."""
         return np.asarray(self.config.eps_at(iteration), dtype=np.asarray(self.param.initial_z).dtype)
 
-    def _draws(self, stream: int, count: int):
-        """(Draws, keys, scenario): the scenario is the problem's, or the family's draws."""
+    def _draws(self, stream: int, count: int, split: bool = True):
+        """(Draws, keys, scenario): the scenario is the problem's, or the family's draws;
+        split over the draw mesh, or (``split=False``) as drawn, on this process's device."""
         p = self.problem
         dtype = np.asarray(p.nominal.base_mass).dtype
         *drawn, rejected = _draw_set(self.sampler, self.config.seed, stream, count, p.scenario, p.family, dtype,
-                                     p.model, p.nominal)  # fmt: skip
+                                     p.model, p.nominal, split=split)  # fmt: skip
         if p.family is not None and p.family.end_effector is not None:
             self.__dict__.setdefault("rejections", {})[stream] = rejected
         return tuple(drawn)
 
-    def training_draws(self, iteration: int):
+    def training_draws(self, iteration: int, split: bool = True):
         """iteration's training (Draws, keys, scenario), drawn once: the control-rate
-        restoration and the loss of the same iteration ask for them several times."""
+        restoration and the loss of the same iteration ask for them several times.
+        ``split=False``: the same draws whole, on this process's device."""
         key = (self.config.seed, _training_stream(self.config, iteration), self.config.draws)
         cached = self.__dict__.get("_last_training_draws")
         if cached is None or cached[0] != key:
-            cached = (key, self._draws(key[1], key[2]))
+            whole = self._draws(key[1], key[2], split=False)
+            cached = (key, whole, _split_draws(whole, self.problem.family is not None))
             self._last_training_draws = cached
-        return cached[1]
+        return cached[2] if split else cached[1]
 
     def train_fn(self, iteration: int = 0) -> _LossAtWidth:
         """``fn(z, nominal, draw_params, scenario, disturbances, keys)``: the batch loss at iteration's width."""
@@ -265,13 +270,14 @@ class Tuner:
     def stability(self, z, iteration: int, exact: bool = False):
         """(growth rate (B,), d growth rate / dz (B, P)), numpy, of the sampled loop on
         iteration's training draws (no rollout, not counted in the budget)."""
-        draws, keys, scenario = self.training_draws(iteration)
+        draws, keys, scenario = self.training_draws(iteration, split=False)
         scenario = scenario._replace(disturbance=draws.disturbance)
         fn = self.stability_exact_fn if exact else self.stability_fn
         eps = None if exact else self.eps_value(iteration)
         # On one device: the eigenvalue program is small per draw, and XLA's partitioner
-        # compiles it far more slowly split over the draw mesh than whole.
-        inputs = jax.device_put((z, self.problem.nominal, draws.params, scenario, keys), self._single)
+        # compiles it far more slowly split over the draw mesh than whole. z comes back
+        # replicated from the optimiser, so every process holds all of it.
+        inputs = jax.device_put((np.asarray(z), self.problem.nominal, draws.params, scenario, keys), self._single)
         sigma, grad = fn(*inputs, eps)
         return np.asarray(sigma), np.asarray(grad)
 
@@ -286,7 +292,8 @@ class Tuner:
         iteration's training draws at iteration's width (no rollout, not counted in the budget)."""
         draws, _, scenario = self.training_draws(iteration)
         scenario = scenario._replace(disturbance=draws.disturbance)
-        return self.rate_fn(self.place(z), self.problem.nominal, draws.params, scenario, self.eps_value(iteration))
+        return self.placement.gather(
+            self.rate_fn(self.place(z), self.problem.nominal, draws.params, scenario, self.eps_value(iteration)))
 
     def train_cost(self, gains, iteration: int) -> float:
         """Mean training cost (exact sign) of gains on iteration's draws (derivative-free methods)."""
@@ -342,13 +349,14 @@ class Tuner:
 
 
 def _draw_set(sampler, seed: int, stream: int, count: int, scenario=None, family=None, dtype=np.float64,
-              model=None, nominal=None):  # fmt: skip
+              model=None, nominal=None, split: bool = True):  # fmt: skip
     """(Draws, noise keys, scenario, rejections) of one stream: draw i depends only on (seed, stream, i).
 
     With a family, draw i's reference and disturbance are the family's draw i of the
     stream (the plant's disturbance draw is replaced by it); else the scenario is shared.
     A family with ``[end_effector]`` solves every draw's joints on ``model`` / ``nominal``
     and counts the tool paths it rejected (:class:`~rise_jax.scenarios.tool_family.Rejections`).
+    ``split``: the draws (and the family's scenarios) split over the draw mesh; else as drawn.
     """
     key = jax.random.fold_in(jax.random.key(seed), stream)
     draws = sampler(key, np.arange(count))
@@ -357,10 +365,17 @@ def _draw_set(sampler, seed: int, stream: int, count: int, scenario=None, family
     if family is not None:
         scenario, rejected = sample_family(family, jax.random.fold_in(key, 11), np.arange(count), model, nominal, dtype)
         draws = draws._replace(disturbance=scenario.disturbance)
-        # Split over the devices (one per CPU core, rise_jax.batch.devices): the jitted batch loss
-        # then runs its shards side by side; the mean over draws is the same either way.
-        return shard_draws((draws, keys, scenario)) + (rejected,)
-    return shard_draws((draws, keys)) + (scenario, rejected)
+    drawn = (draws, keys, scenario)
+    return (_split_draws(drawn, family is not None) if split else drawn) + (rejected,)
+
+
+def _split_draws(drawn: tuple, per_draw_scenario: bool) -> tuple:
+    """(Draws, keys, scenario) split over the devices (one per CPU core, rise_jax.batch.devices),
+    the scenario too when it has a draw axis: the jitted batch programs then run their
+    shards side by side; the mean over draws is the same either way."""
+    if per_draw_scenario:
+        return tuple(shard_draws(drawn))
+    return tuple(shard_draws(drawn[:2])) + drawn[2:]
 
 
 def _training_stream(config: TuneConfig, iteration: int) -> int:
@@ -369,9 +384,10 @@ def _training_stream(config: TuneConfig, iteration: int) -> int:
 
 def training_draw_set(problem: Problem, config: TuneConfig, iteration: int = 0):
     """The training (Draws, keys) a Tuner of ``problem`` / ``config`` uses at ``iteration``
-    (available before a Tuner exists: ``--enforce-lemma2`` needs them for the bounds)."""
+    (available before a Tuner exists: ``--enforce-lemma2`` needs them for the bounds), whole,
+    on this process's device."""
     sampler = make_batch_sampler(problem.nominal, problem.scenario.disturbance, problem.uncertainty)
-    return _draw_set(sampler, config.seed, _training_stream(config, iteration), config.draws)[:2]
+    return _draw_set(sampler, config.seed, _training_stream(config, iteration), config.draws, split=False)[:2]
 
 
 def heldout_report(costs: np.ndarray, metrics, settings: SimSettings, confidence: float = 0.95) -> dict:

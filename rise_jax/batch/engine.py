@@ -74,11 +74,14 @@ def to_global(x, sharding, dtype=None):
     """A global ``jax.Array`` with ``sharding`` (floats cast to ``dtype``); multi-process safe.
 
     An array already placed so (and of that dtype) is returned as it is; typed PRNG keys
-    (which have no numpy form) are moved with ``jax.device_put``.
+    (which have no numpy form) travel as their raw data and are wrapped again.
     """
     if isinstance(x, jax.Array):
         if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
-            return x if x.sharding == sharding else jax.device_put(x, sharding)
+            if x.sharding == sharding:
+                return x
+            data, impl = key_parts(x)
+            return jax.random.wrap_key_data(to_global(data, sharding), impl=impl)
         if x.sharding == sharding and (dtype is None or x.dtype == dtype or not jnp.issubdtype(x.dtype, jnp.floating)):
             return x
     x = np.asarray(x)

@@ -145,12 +145,14 @@ def sampled_loop_growth(model, settings, every, draws, nominal, gains, batched):
     vehicle along the trajectory."""
     spectrum = make_loop_spectrum(model, "rise", settings, every=every, count=windows_over(settings, every))
 
-    def one(params, scenario, key):
+    # nominal and gains are arguments, not constants of the program: one compilation serves
+    # every gains file on the same model and settings.
+    def one(params, nominal, gains, scenario, key):
         vehicle = realism_for_key(settings.realism, model, params.base_mass.dtype, key)
         return spectrum(params, nominal, gains, scenario, key, realism_params=vehicle)
 
-    axes = (0, Scenario(reference=None, disturbance=0), 0)
-    result = jax.jit(jax.vmap(one, in_axes=axes))(draws.params, batched, draws.noise_key)
+    axes = (0, None, None, Scenario(reference=None, disturbance=0), 0)
+    result = jax.jit(jax.vmap(one, in_axes=axes))(draws.params, nominal, gains, batched, draws.noise_key)
     rates = np.asarray(result.growth_rates)  # (B, T), nan after a flight failed
     by_time = np.max(np.where(np.isnan(rates), -np.inf, rates), axis=0)
     flown = ~np.isnan(rates).any(axis=1)

@@ -18,6 +18,7 @@ import numpy as np
 
 from rise_jax.batch.uncertainty import scale_params
 from rise_jax.cli import common
+from rise_jax.cli.programs import compile_program
 from rise_jax.files.output_files import write_json, write_npz
 from rise_jax.loop.metrics import format_mm, rollout_dict
 from rise_jax.loop.realism import profile_summary
@@ -118,7 +119,8 @@ def prepare(args):
         common.say("compiling…")
         start = time.perf_counter()
         key = jax.random.PRNGKey(args.seed)
-        compiled = run.lower(true_params, nominal, gains, scenario, key).compile()
+        # Traced once per model, controller and settings; a repeated run loads the program (rise_jax.cli.programs).
+        compiled = compile_program(run, (true_params, nominal, gains, scenario, key), (model, args.controller, settings))
         compile_s = time.perf_counter() - start
         preload = threading.Thread(target=_import_matplotlib, name="rise-jax-import-matplotlib", daemon=True)
         preload.start()
@@ -128,7 +130,9 @@ def prepare(args):
         metrics = rollout_dict(result.metrics, settings)
         metrics.update(controller=args.controller, scale=args.scale, compile_time_s=compile_s, wall_time_s=wall)
         write_json(out / "metrics.json", metrics)
-        write_npz(out / "trajectory.npz", {k: np.asarray(v) for k, v in result.trajectory._asdict().items()})
+        # Uncompressed: the traces are 15 % smaller compressed, at half a second of a 15 s run.
+        write_npz(out / "trajectory.npz", {k: np.asarray(v) for k, v in result.trajectory._asdict().items()},
+                  compress=False)  # fmt: skip
         rotors = settings.realism.rotor_set(model)
         window = min(settings.final_window, settings.duration)
         if metrics["status"] != "ok":

@@ -31,7 +31,6 @@ from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 
 from rise_jax.physics.decoupled import decoupled_form
 
@@ -158,8 +157,28 @@ def command_filter_matrices(settings: ControlSettings):
     b = np.array([0.0, wn**2])
     aug = np.zeros((3, 3))
     aug[:2, :2], aug[:2, 2] = a * dt, b * dt
-    phi = scipy.linalg.expm(aug)
+    phi = small_expm(aug)
     return phi[:2, :2], phi[:2, 2]
+
+
+def small_expm(a: np.ndarray) -> np.ndarray:
+    """e^a of a small matrix (numpy): the Taylor series of a / 2^s, with ||a / 2^s||_inf <= 1/2, squared s times.
+
+    Twenty terms leave a truncation below 1e-24, so the result is scipy.linalg.expm's to
+    rounding (tests/test_fast_start.py); numpy only, because every controller builds its
+    filter and importing scipy.linalg costs a command 0.4 s of its start.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    norm = float(np.max(np.sum(np.abs(a), axis=1))) if a.size else 0.0
+    squarings = int(np.ceil(np.log2(norm / 0.5))) if norm > 0.5 else 0
+    x = a / 2.0**squarings
+    term = total = np.eye(a.shape[0])
+    for k in range(1, 21):
+        term = term @ x / k
+        total = total + term
+    for _ in range(squarings):
+        total = total @ total
+    return total
 
 
 class Controller(NamedTuple):

@@ -58,7 +58,6 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 
 from rise_jax.loop.sensors import CHANNELS, SensorConfig
 from rise_jax.physics.kinematics import euler_rate_matrix, euler_rate_matrix_inverse
@@ -358,6 +357,8 @@ def cv_steady_state(period, accel_noise, position_variance, velocity_variance=No
     Solves the filter DARE with scipy; ``velocity_variance`` None: position measured only.
     K is (2, 1) or (2, 2) (columns: position, velocity measurement).
     """
+    import scipy.linalg  # on first use: 0.4 s of every command's start otherwise
+
     F, Q, H, R = _cv_matrices(period, accel_noise, position_variance, velocity_variance)
     prior = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R)
     gain = prior @ H.T @ np.linalg.inv(H @ prior @ H.T + R)
@@ -378,6 +379,8 @@ def steady_state_error_covariance(
     _, _, gain = cv_steady_state(period, accel_noise, position_variance, velocity_variance)
     Q_t = _cv_matrices(period, truth_accel_noise, position_variance, velocity_variance)[1]
     closed = np.eye(2) - gain @ H
+    import scipy.linalg  # on first use, as in cv_steady_state
+
     return scipy.linalg.solve_discrete_lyapunov(closed @ F, closed @ Q_t @ closed.T + gain @ R @ gain.T)
 
 

@@ -16,6 +16,20 @@ from rise_jax.files.output_files import write_figure
 DPI = 110
 
 
+def _margins(fig, rows: int, columns: int, left=1.0, right=0.2, bottom=0.55, top=0.75, gap=1.2, vgap=0.45) -> None:
+    """Fixed margins and gaps between the panels, in inches: room for tick labels such as
+    "-0.00025", the axis labels and the titles.
+
+    Drawn in one pass: ``layout="tight"`` measures every label by drawing the figure an
+    extra time first, half the time of a figure of 15 000-step traces.
+    """
+    width, height = fig.get_size_inches()
+    panel_w = (width - left - right - (columns - 1) * gap) / columns
+    panel_h = (height - bottom - top - (rows - 1) * vgap) / rows
+    fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height, top=1 - top / height,
+                        wspace=gap / panel_w, hspace=vgap / panel_h)  # fmt: skip
+
+
 def tracking_errors(traj) -> dict[str, np.ndarray]:
     """Errors actual - desired of one trajectory, one row per control step.
 
@@ -49,8 +63,9 @@ def plot_tracking_errors(trajectories: dict, path, title: str = "") -> Path:
     if n_joints:
         columns.append(("joints", "joints", [f"e_joint{j + 1} [rad]" for j in range(n_joints)]))
     rows = max(len(labels) for _, _, labels in columns)
-    fig = Figure(figsize=(4.2 * len(columns), 1.0 + 2.0 * rows), layout="tight")
+    fig = Figure(figsize=(4.6 * len(columns), 1.0 + 2.0 * rows))
     axes = fig.subplots(rows, len(columns), sharex=True, squeeze=False)
+    _margins(fig, rows, len(columns))
     for col, (key, heading, labels) in enumerate(columns):
         axes[0, col].set_title(heading)
         for row, ylabel in enumerate(labels):
@@ -73,8 +88,9 @@ def plot_tool_path(trajectories: dict, path, title: str = "") -> Path:
     from above (x-y); one line per trajectory, the reference dashed."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(9.0, 4.2), layout="tight")
+    fig = Figure(figsize=(9.0, 4.2))
     side, top = fig.subplots(1, 2)
+    _margins(fig, 1, 2, top=0.8, gap=1.0)
     for label, traj in trajectories.items():
         tool, desired = np.asarray(traj.tool), np.asarray(traj.tool_desired)
         for ax, (i, j) in ((side, (0, 2)), (top, (0, 1))):

@@ -108,7 +108,6 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 
 DEGREE = 7  # spline degree used for scenario files
 MIN_POINTS = 2  # a clamped spline needs two samples (one interval with Hermite ends)
@@ -306,6 +305,8 @@ def fit_clamped(t, y, degree: int = DEGREE) -> tuple[np.ndarray, np.ndarray]:
             rows_k = np.broadcast_to(rows[keep], scaled.shape)
             cols_k = np.broadcast_to(cols, scaled.shape)
             ab[band + rows_k - cols_k, cols_k] = scaled
+        import scipy.linalg  # on first use: 0.4 s of every command's start otherwise
+
         z = scipy.linalg.solve_banded((band, band), ab, rhs)
         derivs[1:-1, 1:] = z.reshape(interior, r) / g[:, None] ** j_pow[None, :]
 

@@ -128,3 +128,14 @@ def test_a_repeated_simulate_does_not_trace_its_rollout(tmp_path, capsys, monkey
     again = dict(np.load(tmp_path / "s" / "trajectory.npz"))
     assert first.keys() == again.keys() and all(np.array_equal(first[k], again[k]) for k in first)
     assert json.loads((tmp_path / "s" / "metrics.json").read_text())["status"] == "ok"
+
+
+def test_cache_info_counts_and_clear_deletes_the_kept_programs(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("RISE_JAX_CACHE_DIR", str(tmp_path))
+    arm = _Arm(np.array([0.3, 0.2]), "two links")
+    programs.compile_program(_program(arm, 1.5), ARGS, (arm, 1.5), folder=tmp_path / programs.FOLDER)
+    code, out, _ = run_cli(main, ["cache", "info"], capsys)
+    assert code == 0 and "traced programs: 1" in out
+    code, out, _ = run_cli(main, ["cache", "clear"], capsys)
+    assert code == 0 and "and 1 traced program," in out
+    assert not list((tmp_path / programs.FOLDER).glob("*"))

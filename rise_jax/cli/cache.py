@@ -19,6 +19,9 @@ matches its record is deleted (one line on stderr says how many), and JAX compil
 program again. An entry without a record (written by a run that was stopped) is trusted
 and recorded at the end of the next run.
 
+The traced programs of :mod:`rise_jax.cli.programs` live in ``rise-jax-programs/`` inside
+the folder; ``info`` counts them and ``clear`` deletes them with the entries.
+
 ``rise-jax cache info`` prints the folder, its entry count and size; ``rise-jax cache
 clear`` deletes the entries.
 """
@@ -40,6 +43,9 @@ ENV_OFF = "RISE_JAX_NO_CACHE"
 MANIFEST = "rise-jax-manifest.json"
 ENTRY_SUFFIX = "-cache"  # JAX's file cache: <name>-<hash>-cache, and <name>-<hash>-atime beside it
 ATIME_SUFFIX = "-atime"
+# Traced programs kept beside the compiled ones (rise_jax.cli.programs): <cache>/<folder>/<key><suffix>
+PROGRAMS_FOLDER = "rise-jax-programs"
+PROGRAM_SUFFIX = ".jaxexport"
 
 
 def cache_dir() -> Path:
@@ -161,14 +167,27 @@ def record_entries(path: Path | None) -> None:
             write_json(path / MANIFEST, new)
 
 
-def clear(path: Path) -> tuple[int, int]:
-    """Delete every entry (and the manifest); returns (entries deleted, bytes freed)."""
-    count, freed = 0, 0
-    for file in entries(path):
+def programs(path: Path) -> list[Path]:
+    """The traced programs kept in the cache folder ``path``."""
+    try:
+        return sorted(p for p in (path / PROGRAMS_FOLDER).iterdir() if p.name.endswith(PROGRAM_SUFFIX))
+    except OSError:
+        return []
+
+
+def clear(path: Path) -> tuple[int, int, int]:
+    """Delete every entry and traced program (and the manifest); returns (entries deleted,
+    traced programs deleted, bytes freed)."""
+    count, traced, freed = 0, 0, 0
+    for file in entries(path) + programs(path):
         with contextlib.suppress(OSError):
             size = file.stat().st_size
             file.unlink()
-            count, freed = count + 1, freed + size
+            freed += size
+            if file.name.endswith(PROGRAM_SUFFIX):
+                traced += 1
+            else:
+                count += 1
     try:
         others = [p for p in path.iterdir() if p.name.endswith(ATIME_SUFFIX) or p.name == MANIFEST]
     except OSError:
@@ -176,7 +195,7 @@ def clear(path: Path) -> tuple[int, int]:
     for file in others:
         with contextlib.suppress(OSError):
             file.unlink()
-    return count, freed
+    return count, traced, freed
 
 
 def _size(n: int) -> str:
@@ -202,16 +221,18 @@ def prepare(args):
 
     def work(_out) -> int:
         if args.action == "clear":
-            count, freed = clear(path) if path.is_dir() else (0, 0)
-            print(f"{path}: deleted {count} entr{'y' if count == 1 else 'ies'}, {_size(freed)}")
+            count, traced, freed = clear(path) if path.is_dir() else (0, 0, 0)
+            print(f"{path}: deleted {count} entr{'y' if count == 1 else 'ies'} and {traced} traced "
+                  f"program{'' if traced == 1 else 's'}, {_size(freed)}")  # fmt: skip
             return 0
-        files = entries(path)
+        files, traced = entries(path), programs(path)
         total = 0
-        for file in files:
+        for file in files + traced:
             with contextlib.suppress(OSError):
                 total += file.stat().st_size
         state = f"off (${ENV_OFF})" if cache_disabled() else "on"
-        print(f"path: {path}\nentries: {len(files)}\nsize: {_size(total)} ({total} bytes)\ncache: {state}")
+        print(f"path: {path}\nentries: {len(files)}\ntraced programs: {len(traced)}\n"
+              f"size: {_size(total)} ({total} bytes)\ncache: {state}")  # fmt: skip
         return 0
 
     return work

@@ -38,10 +38,10 @@ import jaxlib.version
 import numpy as np
 from jax import export
 
+from rise_jax.cli.cache import PROGRAM_SUFFIX as SUFFIX
+from rise_jax.cli.cache import PROGRAMS_FOLDER as FOLDER
 from rise_jax.files.output_files import write_bytes
 
-FOLDER = "rise-jax-programs"
-SUFFIX = ".jaxexport"
 KEEP = 32  # programs kept; the least recently used beyond this are deleted
 FORMAT = b"rise-jax traced program 1\n"
 _PACKAGE = Path(__file__).resolve().parents[1]
@@ -216,11 +216,3 @@ def _store(file: Path, types: set[str], payload: bytes) -> None:
         kept = sorted(file.parent.glob(f"*{SUFFIX}"), key=lambda p: p.stat().st_mtime_ns, reverse=True)
         for old in kept[KEEP:]:
             old.unlink()
-
-
-def stored_programs(cache: Path) -> list[Path]:
-    """The programs kept under the compilation cache folder ``cache`` (``rise-jax cache``)."""
-    try:
-        return sorted((cache / FOLDER).glob(f"*{SUFFIX}"))
-    except OSError:
-        return []

@@ -1,5 +1,5 @@
 """What a repeated command skips: the traced programs kept beside the compilation cache
-(rise_jax.cli.programs), and scipy's import (the command filter's matrix exponential)."""
+(rise_jax.files.programs), and scipy's import (the command filter's matrix exponential)."""
 
 import json
 from typing import NamedTuple
@@ -12,7 +12,7 @@ import scipy.linalg
 from cli_helpers import run_cli
 
 import rise_jax.cli.simulate as simulate_cli
-from rise_jax.cli import programs
+from rise_jax.files import programs
 from rise_jax.cli.main import main
 from rise_jax.controllers.cascade import ControlSettings, command_filter_matrices, small_expm
 

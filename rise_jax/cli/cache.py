@@ -19,7 +19,7 @@ matches its record is deleted (one line on stderr says how many), and JAX compil
 program again. An entry without a record (written by a run that was stopped) is trusted
 and recorded at the end of the next run.
 
-The traced programs of :mod:`rise_jax.cli.programs` live in ``rise-jax-programs/`` inside
+The traced programs of :mod:`rise_jax.files.programs` live in ``rise-jax-programs/`` inside
 the folder; ``info`` counts them and ``clear`` deletes them with the entries.
 
 ``rise-jax cache info`` prints the folder, its entry count and size; ``rise-jax cache
@@ -36,16 +36,13 @@ import sys
 from pathlib import Path
 
 from rise_jax.cli import Command, UsageError
-from rise_jax.files.output_files import write_json
+from rise_jax.files.output_files import PROGRAM_SUFFIX, PROGRAMS_FOLDER, write_json
 
 ENV_DIR = "RISE_JAX_CACHE_DIR"
 ENV_OFF = "RISE_JAX_NO_CACHE"
 MANIFEST = "rise-jax-manifest.json"
 ENTRY_SUFFIX = "-cache"  # JAX's file cache: <name>-<hash>-cache, and <name>-<hash>-atime beside it
 ATIME_SUFFIX = "-atime"
-# Traced programs kept beside the compiled ones (rise_jax.cli.programs): <cache>/<folder>/<key><suffix>
-PROGRAMS_FOLDER = "rise-jax-programs"
-PROGRAM_SUFFIX = ".jaxexport"
 
 
 def cache_dir() -> Path:

@@ -18,8 +18,8 @@ import numpy as np
 
 from rise_jax.batch.uncertainty import scale_params
 from rise_jax.cli import common
-from rise_jax.cli.programs import compile_program
 from rise_jax.files.output_files import write_json, write_npz
+from rise_jax.files.programs import compile_program
 from rise_jax.loop.metrics import format_mm, rollout_dict
 from rise_jax.loop.realism import profile_summary
 from rise_jax.loop.rollout import make_rollout
@@ -119,7 +119,7 @@ def prepare(args):
         common.say("compiling…")
         start = time.perf_counter()
         key = jax.random.PRNGKey(args.seed)
-        # Traced once per model, controller and settings; a repeated run loads the program (rise_jax.cli.programs).
+        # Traced once per model, controller and settings; a repeated run loads the program (rise_jax.files.programs).
         compiled = compile_program(run, (true_params, nominal, gains, scenario, key), (model, args.controller, settings))
         compile_s = time.perf_counter() - start
         preload = threading.Thread(target=_import_matplotlib, name="rise-jax-import-matplotlib", daemon=True)

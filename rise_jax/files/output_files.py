@@ -26,6 +26,9 @@ LOCK_NAME = ".rise-jax.lock"
 _UMASK = os.umask(0)
 os.umask(_UMASK)  # read once: mkstemp creates 0600 files, outputs get the usual 0666 & ~umask
 RUN_MARKER = "run.json"  # written by every command: what ran, so a later run can tell
+# Traced programs kept beside the compiled ones (rise_jax.files.programs): <cache>/<folder>/<key><suffix>
+PROGRAMS_FOLDER = "rise-jax-programs"
+PROGRAM_SUFFIX = ".jaxexport"
 CHECKPOINT_NAME = "checkpoint.json"  # what tune --resume continues from (written by tuning.checkpoint)
 CHUNKS_MANIFEST = "chunks/manifest.json"  # what montecarlo --resume continues from (rise_jax.batch.chunk_store)
 REPLACED_NAME = ".rise-jax-replaced"  # the previous run's files while --force removes them

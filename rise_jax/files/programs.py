@@ -1,8 +1,8 @@
 """Traced programs kept beside the compilation cache, so a repeated command does not trace.
 
-JAX's compilation cache (:mod:`rise_jax.cli.cache`) keys a compiled program by its
-StableHLO, so a repeated command still traces and lowers its rollout, about a second on
-a laptop CPU, only to find the key. :func:`compile_program` also keeps the traced program,
+JAX's compilation cache (which every command switches on, :mod:`rise_jax.cli.cache`) keys
+a compiled program by its StableHLO, so a repeated command still traces and lowers its
+rollout, about a second on a laptop CPU, only to find the key. :func:`compile_program` also keeps the traced program,
 as JAX's serialized export (``jax.export``), in ``<cache>/rise-jax-programs/``, under a
 key of everything tracing reads:
 
@@ -38,8 +38,8 @@ import jaxlib.version
 import numpy as np
 from jax import export
 
-from rise_jax.cli.cache import PROGRAM_SUFFIX as SUFFIX
-from rise_jax.cli.cache import PROGRAMS_FOLDER as FOLDER
+from rise_jax.files.output_files import PROGRAM_SUFFIX as SUFFIX
+from rise_jax.files.output_files import PROGRAMS_FOLDER as FOLDER
 from rise_jax.files.output_files import write_bytes
 
 KEEP = 32  # programs kept; the least recently used beyond this are deleted

@@ -136,7 +136,9 @@ def test_restoration_removes_the_exploding_gradient(case, family_tuner):
     model, nominal, light, hand, _, _, scenario = case
     tuner = family_tuner
     draws, keys, family_scenario = tuner.training_draws(0)
-    params = jax.tree.map(lambda x: jnp.stack([x, x]), light)
+    # Stacked with the draws' own (strong) dtypes: the nominal's weakly typed base mass would
+    # otherwise give the loss another signature, and it would compile a second time.
+    params = jax.tree.map(lambda x, drawn: jnp.stack([x, x]).astype(drawn.dtype), light, draws.params)
     z0 = tuner.param.initial_z
     z, _ = restore_control_rate(tuner, z0, 0)
     norms = [float(jnp.linalg.norm(tuner.batch_loss(zz, params, draws.disturbance, keys, 0, family_scenario)[1]))

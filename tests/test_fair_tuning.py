@@ -2,8 +2,9 @@
 a selection stream apart from the held-out one, evaluations counted in the budget, and
 CMA-ES restarts.
 
-The arm-less multirotor of tests/data/no_arm.toml at 0.05 s and 2 draws: its programs
-compile in seconds, and no test here is about the numbers it tunes to.
+The arm-less multirotor of tests/data/no_arm.toml at 0.2 s and 2 draws: the problem of
+test_tuning's ``small`` tuner, so the suite compiles its programs once, and no test here
+is about the numbers it tunes to.
 """
 
 import hashlib
@@ -32,7 +33,7 @@ quiet = lambda *_: None
 def tuner():
     model, nominal = rise_jax.load_model(NO_ARM)
     gains = default_gains("rise", model, nominal)
-    settings = SimSettings(duration=0.05, saturate=True)
+    settings = SimSettings(duration=0.2, saturate=True)
     problem = Problem(model, nominal, paper_scenario(2, model.n_joints), "rise", gains, settings, scenario_name="2")
     config = TuneConfig(iterations=4, draws=2, heldout_draws=2, eval_every=2)
     return Tuner(problem, config, GainParametrization("rise", gains))

@@ -25,8 +25,12 @@ def _spectrum_and_status(model, nominal, realism, duration=4.0):
     gains = rise_jax.default_gains("rise", model, nominal)
     scenario = paper_scenario(2, model.n_joints)
     key = jax.random.key(0)
-    spectrum = jax.jit(make_loop_spectrum(model, "rise", settings))(nominal, nominal, gains, scenario, key)
-    metrics = jax.jit(make_rollout(model, "rise", settings))(nominal, nominal, gains, scenario, key).metrics
+    # The profile's motor constants as arguments (they are traced), not constants of the
+    # program: every lag below runs one compiled spectrum and one compiled rollout.
+    args = (nominal, nominal, gains, scenario, key)
+    vehicle = realism.default_params(model)
+    spectrum = jax.jit(make_loop_spectrum(model, "rise", settings))(*args, realism_params=vehicle)
+    metrics = jax.jit(make_rollout(model, "rise", settings))(*args, realism_params=vehicle).metrics
     return spectrum, int(metrics.status)
 
 
@@ -62,8 +66,11 @@ def test_windows_along_the_flight_stop_where_it_fails(paper):
     settings = SimSettings(duration=2.0, record=False, realism=_lagging(0.04, 0.04))
     gains = rise_jax.default_gains("rise", model, nominal)
     scenario = paper_scenario(2, model.n_joints)
-    along = jax.jit(make_loop_spectrum(model, "rise", settings, every=0.5, count=4))(nominal, nominal, gains, scenario)
-    at_start = jax.jit(make_loop_spectrum(model, "rise", settings))(nominal, nominal, gains, scenario)
+    # Called as _spectrum_and_status calls it, so at_start is the lag tests' compiled spectrum.
+    args = (nominal, nominal, gains, scenario, jax.random.key(0))
+    vehicle = settings.realism.default_params(model)
+    along = jax.jit(make_loop_spectrum(model, "rise", settings, every=0.5, count=4))(*args, realism_params=vehicle)
+    at_start = jax.jit(make_loop_spectrum(model, "rise", settings))(*args, realism_params=vehicle)
     np.testing.assert_allclose(np.asarray(along.times), [0.0, 0.5, 1.0, 1.5])
     rates = np.asarray(along.growth_rates)
     np.testing.assert_allclose(rates[0], float(at_start.growth_rate), rtol=1e-9)

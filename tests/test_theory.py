@@ -128,8 +128,9 @@ def _cli(argv):
 
 def test_cli_writes_check_json_and_plot(tmp_path, capsys):
     out = tmp_path / "check"
-    # 8 draws, 0.04 s: the programs of the test below (the rate and loop checks are vmapped over draws)
-    code = _cli(["--scenario", "2", "--duration", "0.04", "--time-step", "0.01", "--draws", "8", "--out", str(out)])
+    # 16 draws, 0.04 s: the programs of the test below (the rate and loop checks are vmapped over
+    # draws); the rate check's is also test_tuned_gains' (16 draws, Table I's controller settings)
+    code = _cli(["--scenario", "2", "--duration", "0.04", "--time-step", "0.01", "--draws", "16", "--out", str(out)])
     assert code == 0
     doc = json.loads((out / "check.json").read_text())
     assert [c["channel"] for c in doc["channels"]] == ["x", "y", "z", "roll", "pitch", "yaw", "joint1", "joint2"]
@@ -150,7 +151,7 @@ def test_cli_flags_gains_that_chatter_at_the_control_rate(tmp_path, capsys):
     out = tmp_path / "check"
     hand = Path(__file__).resolve().parents[1] / "rise_jax" / "data" / "gains" / "rise_hand_tuned.json"
     # 0.04 s at the default 0.01 s grid: the 5-time N_d program of the tests above
-    argv = ["--gains", str(hand), "--duration", "0.04", "--draws", "8", "--out", str(out)]
+    argv = ["--gains", str(hand), "--duration", "0.04", "--draws", "16", "--out", str(out)]
     assert _cli(argv) == 0
     rate = json.loads((out / "check.json").read_text())["control_rate"]
     assert rate["above_limit"] == ["joint2"] and rate["max_factor_over_draws"]["joint2"] > 2

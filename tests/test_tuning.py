@@ -262,7 +262,7 @@ def test_tpe_resume_re_adds_the_told_trials(tmp_path, small):
 def test_derivative_free_baselines_beat_a_detuned_start_within_the_budget(tmp_path, method):
     """PD gains at a tenth of the shipped ones: within 12 x 2 rollouts (3 generations of 4)
     both baselines find gains at least 10 % better on the held-out draws."""
-    problem = _small_problem(gains_factor=0.1, duration=0.3)
+    problem = _small_problem(gains_factor=0.1)
     config = TuneConfig(method=method, iterations=12, draws=2, heldout_draws=2, eval_every=1, popsize=4)
     tuner = Tuner(problem, config, GainParametrization("rise", problem.initial_gains))
     start = tuner.evaluate_heldout(problem.initial_gains)["mean_cost"]
@@ -560,21 +560,24 @@ def test_lemma2_floors_hold_at_every_iterate(problem):
 
     config = TuneConfig(draws=2)
     draws, _ = training_draw_set(problem, config)
-    bounds, info = lemma2_floors(problem, draws, time_step=0.05)
+    # 5 times over the 0.3 s horizon: the N_d program test_theory compiles (one per grid length).
+    step = 0.075
+    bounds, info = lemma2_floors(problem, draws, time_step=step)
     param = GainParametrization("rise", problem.initial_gains, bounds=bounds, enforce_theorem2=True)
     assert info["lambda2_at"]["Lambda_u2"] == [0.51, 0.51]
     np.testing.assert_allclose(info["lambda3_lower"]["Lambda_u3"], 1.1 * np.asarray(info["required_lambda3"]["Lambda_u3"]))
     assert "Lambda_u3" in param.projected_entries  # Table I's 0.1 is below the x-y floor
-    times = np.arange(0.0, problem.settings.duration + 0.025, 0.05)
+    times = np.arange(0.0, problem.settings.duration + 0.5 * step, step)
+    assert times.shape == (5,)
     n_d, n_d_dot = nd_for_draws(problem.model, problem.nominal, problem.scenario.reference, draws, times)
     rng = np.random.default_rng(2)
     for z in [param.initial_z] + [jnp.asarray(rng.normal(scale=3.0, size=param.size)) for _ in range(5)]:
         checks = check_conditions(param.to_gains(z), n_d, n_d_dot, problem.model.n_joints)
         assert all(c.lemma2 and c.theorem2 for c in checks), [c for c in checks if not c.lemma2]
     with pytest.raises(ValueError, match="upper bound"):
-        lemma2_floors(problem, draws, bounds={"Lambda_u3": Bounds(1e-6, 1e-3)}, time_step=0.05)
+        lemma2_floors(problem, draws, bounds={"Lambda_u3": Bounds(1e-6, 1e-3)}, time_step=step)
     with pytest.raises(ValueError, match="free"):
-        lemma2_floors(problem, draws, frozen=("Lambda_f3",), time_step=0.05)
+        lemma2_floors(problem, draws, frozen=("Lambda_f3",), time_step=step)
 
 
 def test_with_config_shares_compiled_functions(tuner):

@@ -251,13 +251,17 @@ def sample_family(family: ScenarioFamily, key, indices, model, nominal, dtype=jn
     )
 
 
-@partial(jax.jit, static_argnums=2)
-def _candidate_keys(key, indices, candidate: int):
-    """Candidate ``candidate`` of every draw in ``indices``; candidate 0 is :func:`sample_scenario`'s key."""
+@jax.jit
+def _candidate_keys(key, indices, candidate):
+    """Candidate ``candidate`` of every draw in ``indices``; candidate 0 is :func:`sample_scenario`'s key.
+
+    ``candidate`` is traced: one compiled program serves every round of :func:`sample_family`.
+    """
 
     def one(index):
         k = jax.random.fold_in(key, index)
-        return k if candidate == 0 else jax.random.fold_in(jax.random.fold_in(k, 0x7EE), candidate)
+        later = lambda: jax.random.fold_in(jax.random.fold_in(k, 0x7EE), candidate)  # noqa: E731
+        return jax.lax.cond(candidate == 0, lambda: k, later)
 
     return jax.vmap(one)(indices)
 

@@ -16,6 +16,7 @@ and Tuner (tuning/tuner.py) and the output-folder API (tuning/checkpoint.py).
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import cma
@@ -37,6 +38,9 @@ def _optimizer(config: TuneConfig):
         lr = optax.cosine_decay_schedule(config.lr, config.iterations)
     return optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(lr))
 
+
+# Set (not 0): compile each program at its first call instead of side by side up front (serial_compile).
+SERIAL_COMPILE_ENV = "RISE_JAX_SERIAL_COMPILE"
 
 RESTORE_STEPS = 20  # Gauss-Newton steps of the control-rate restoration (each a few ms: no rollout)
 RESTORE_TARGET = 0.98  # restore every factor to this fraction of the limit (a little inside it)
@@ -139,15 +143,26 @@ def run_tuning(tuner: Tuner, files: RunFiles, resume: bool = False, log=print) -
     search incumbent). ``resume``: continue from the checkpoint in ``files.out``, which must
     have been made with the same :func:`run_fingerprint` (``iterations`` may differ);
     otherwise ValueError naming every differing setting. ``log(line)`` receives progress:
-    a note before each program's first call (it compiles then), and one line per
-    iteration with the losses, the elapsed time and an ETA.
+    a note for each program as it compiles, and one line per iteration with the losses,
+    the elapsed time and an ETA. The programs of the first iteration compile side by side
+    before it (:meth:`Tuner.compile_first`; :func:`serial_compile`: each at its first call).
     """
     fingerprint = run_fingerprint(tuner.problem, tuner.config, tuner.param)
     state = files.load_checkpoint(fingerprint) if resume else None
     run = _Run(tuner, files, fingerprint, log, state[0]["wall_time_s"] if state else 0.0)
+    first = int(state[0].get("iteration", -1)) + 1 if state else 0
+    if not serial_compile() and first < tuner.config.iterations:
+        # The first iteration still warms up (its small eager programs): its lap stays out of the ETA.
+        run.compiled_ahead = tuner.compile_first(first, log) > 0
     if tuner.config.method == "adam":
         return _run_adam(run, state)
     return _run_derivative_free(run, state)
+
+
+def serial_compile() -> bool:
+    """``$RISE_JAX_SERIAL_COMPILE`` set (and not 0): each program compiles at its first call, one
+    after another, instead of side by side before the first iteration (:meth:`Tuner.compile_first`)."""
+    return os.environ.get(SERIAL_COMPILE_ENV, "").strip() not in ("", "0")
 
 
 def _duration(seconds: float | None) -> str:
@@ -172,13 +187,15 @@ class _Run:
         self.mark = time.perf_counter()
         self.laps: list[float] = []
         self.compiled = False  # something compiled during the current iteration
+        self.compiled_ahead = False  # the first iteration's programs compiled before it (Tuner.compile_first)
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.start
 
     def begin(self, program: str) -> None:
         """Start an iteration whose step runs ``program`` (announced if it compiles now)."""
-        self.compiled = self._announce(program, self.tuner.config.draws)
+        self.compiled = self._announce(program, self.tuner.config.draws) or self.compiled_ahead
+        self.compiled_ahead = False
 
     def _announce(self, program: str, count: int) -> bool:
         compiled = self.tuner.first_call(program, count)

@@ -10,6 +10,7 @@ back replicated over the draw mesh) present the same signature as the initial po
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
@@ -18,6 +19,7 @@ import numpy as np
 from jax.sharding import SingleDeviceSharding
 
 from rise_jax.analysis.control_rate import coordinate_names, make_rate_factors
+from rise_jax.batch.devices import host_core_count
 from rise_jax.batch.engine import Placement, shard_draws
 from rise_jax.batch.statistics import clopper_pearson
 from rise_jax.batch.uncertainty import UncertaintySpec, make_batch_sampler
@@ -182,6 +184,7 @@ class Tuner:
         # process of a multi-process run alike (its inputs are this process's copies).
         self._single = SingleDeviceSharding(jax.local_devices()[0])
         self._called: set = set()  # (program, batch size) run so far; shared by with_config, like the functions
+        self._compiled: list = []  # what compile_first compiled (jit holds it too)
         self._set_streams()
         self.rollouts = 0
 
@@ -258,9 +261,8 @@ class Tuner:
     def loss_and_grad(self, z, iteration: int):
         """(loss, grad, BatchInfo) on iteration's training draws at iteration's width (counted in the budget);
         with the sampled-loop term on, its mean over the draws is added to both."""
-        draws, keys, scenario = self.training_draws(iteration)
         self.rollouts += self.config.draws
-        loss, grad, info = self.batch_loss(z, draws.params, draws.disturbance, keys, iteration, scenario)
+        loss, grad, info = self.loss_fn(*self._loss_inputs(z, iteration))
         if self.stability_fn is not None:
             penalty, penalty_grad = stability_penalty(*self.stability(z, iteration), self.problem.loss)
             loss = loss + np.mean(penalty)
@@ -270,16 +272,19 @@ class Tuner:
     def stability(self, z, iteration: int, exact: bool = False):
         """(growth rate (B,), d growth rate / dz (B, P)), numpy, of the sampled loop on
         iteration's training draws (no rollout, not counted in the budget)."""
+        fn = self.stability_exact_fn if exact else self.stability_fn
+        sigma, grad = fn(*self._stability_inputs(z, iteration, exact))
+        return np.asarray(sigma), np.asarray(grad)
+
+    def _stability_inputs(self, z, iteration: int, exact: bool = False) -> tuple:
         draws, keys, scenario = self.training_draws(iteration, split=False)
         scenario = scenario._replace(disturbance=draws.disturbance)
-        fn = self.stability_exact_fn if exact else self.stability_fn
         eps = None if exact else self.eps_value(iteration)
         # On one device: the eigenvalue program is small per draw, and XLA's partitioner
         # compiles it far more slowly split over the draw mesh than whole. z comes back
         # replicated from the optimiser, so every process holds all of it.
         inputs = jax.device_put((np.asarray(z), self.problem.nominal, draws.params, scenario, keys), self._single)
-        sigma, grad = fn(*inputs, eps)
-        return np.asarray(sigma), np.asarray(grad)
+        return (*inputs, eps)
 
     def batch_loss(self, z, draw_params, disturbances, keys, iteration: int = 0, scenario=None):
         """The compiled loss on given draws (not counted in the budget), z placed as in the run."""
@@ -287,21 +292,26 @@ class Tuner:
         scenario = p.scenario if scenario is None else scenario
         return self.loss_fn(self.place(z), p.nominal, draw_params, scenario, disturbances, keys, self.eps_value(iteration))
 
+    def _loss_inputs(self, z, iteration: int) -> tuple:
+        draws, keys, scenario = self.training_draws(iteration)
+        return (self.place(z), self.problem.nominal, draws.params, scenario, draws.disturbance, keys,
+                self.eps_value(iteration))  # fmt: skip
+
     def control_rate(self, z, iteration: int):
         """(factors (B, 6 + n), d factors / dz (B, 6 + n, P)): the control-rate factors of
         iteration's training draws at iteration's width (no rollout, not counted in the budget)."""
+        return self.placement.gather(self.rate_fn(*self._rate_inputs(z, iteration)))
+
+    def _rate_inputs(self, z, iteration: int) -> tuple:
         draws, _, scenario = self.training_draws(iteration)
         scenario = scenario._replace(disturbance=draws.disturbance)
-        return self.placement.gather(
-            self.rate_fn(self.place(z), self.problem.nominal, draws.params, scenario, self.eps_value(iteration)))
+        return self.place(z), self.problem.nominal, draws.params, scenario, self.eps_value(iteration)
 
     def train_cost(self, gains, iteration: int) -> float:
         """Mean training cost (exact sign) of gains on iteration's draws (derivative-free methods)."""
-        draws, keys, scenario = self.training_draws(iteration)
         self.rollouts += self.config.draws
         p = self.problem
-        costs, _ = self.placement.gather(
-            self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys))
+        costs, _ = self.placement.gather(self.evaluate_fn(*self._cost_inputs(gains, iteration)))
         cost = float(aggregate(costs, p.loss)[0])
         if self.stability_fn is not None:
             cost += float(np.mean(stability_penalty(*self.stability(self.param.to_z(gains), iteration, exact=True), p.loss)[0]))
@@ -311,19 +321,91 @@ class Tuner:
         """Held-out report with the exact sign: the problem's scenario, or with a family,
         held-out trajectories of the family. The draws are ``config.selection_stream``'s
         when it is set; counted in the tuning budget only with ``config.count_evaluations``."""
-        draws, keys, scenario = self.heldout
         p = self.problem
         if self.config.count_evaluations:
             self.rollouts += self.config.heldout_draws
-        costs, m = self.placement.gather(
-            self.evaluate_fn(self.place(gains), p.nominal, draws.params, scenario, draws.disturbance, keys))
+        evaluation, rate = self._heldout_inputs(gains)
+        costs, m = self.placement.gather(self.evaluate_fn(*evaluation))
         report = heldout_report(costs, m, p.settings)
-        factors = self.placement.gather(self.heldout_rate_fn(draws.params, p.nominal, self.place(gains),
-                                                             scenario._replace(disturbance=draws.disturbance)))  # fmt: skip
+        factors = self.placement.gather(self.heldout_rate_fn(*rate))
         worst = factors.max(axis=0)
         report["max_control_rate_factor"] = float(worst.max())
         report["max_control_rate_factor_at"] = coordinate_names(p.model.n_joints)[int(np.argmax(worst))]
         return report
+
+    def _heldout_inputs(self, gains) -> tuple[tuple, tuple]:
+        """The inputs of the held-out evaluation's two programs: the rollouts, the control-rate factors."""
+        draws, keys, scenario = self.heldout
+        p, placed = self.problem, self.place(gains)
+        return ((placed, p.nominal, draws.params, scenario, draws.disturbance, keys),
+                (draws.params, p.nominal, placed, scenario._replace(disturbance=draws.disturbance)))  # fmt: skip
+
+    def _cost_inputs(self, gains, iteration: int) -> tuple:
+        draws, keys, scenario = self.training_draws(iteration)
+        return self.place(gains), self.problem.nominal, draws.params, scenario, draws.disturbance, keys
+
+    def first_programs(self, iteration: int = 0) -> list[tuple[str, int, list]]:
+        """[(label, draws, [(program, inputs), ...]), ...]: the compiled programs a run of the
+        configured method calls first, in the order it calls them, each with the inputs its
+        call at ``iteration`` has (the iterates as :mod:`tuning.optimize` makes them: Adam's
+        placed z, the derivative-free methods' float64 vectors), so that compiling these
+        (:meth:`compile_first`) compiles exactly what the run calls: same shapes, dtypes and
+        shardings. The labels are the run log's (``compiling the <label> (<draws> draws)...``).
+        """
+        z = self.place(self.param.initial_z)
+        adam = self.config.method == "adam"
+        point = z if adam else np.asarray(self.param.initial_z, dtype=np.float64)
+        gains = self.param.to_gains(jax.numpy.asarray(point))
+        evaluation, rate = self._heldout_inputs(gains)
+        listed = [("held-out evaluation", self.config.heldout_draws, [(self.evaluate_fn, evaluation),
+                                                                      (self.heldout_rate_fn, rate)])]  # fmt: skip
+        draws, stability = self.config.draws, self.stability_fn is not None
+        if self.problem.loss.rate_weight:
+            listed.append(("control-rate check", draws, [(self.rate_fn, self._rate_inputs(z, iteration))]))
+        if stability:
+            listed.append(("sampled-loop stability check", draws, [(self.stability_fn, self._stability_inputs(z, iteration))]))
+        if adam:
+            listed.append(("training loss", draws, [(self.loss_fn, self._loss_inputs(z, iteration))]))
+        else:
+            step = [(self.evaluate_fn, self._cost_inputs(gains, iteration))]
+            if stability:
+                step.append((self.stability_exact_fn, self._stability_inputs(point, iteration, exact=True)))
+            listed.append(("training cost", draws, step))
+        return listed
+
+    def compile_first(self, iteration: int = 0, log=print) -> int:
+        """Compile the programs of :meth:`first_programs` that have not run yet, side by side;
+        returns how many it compiled.
+
+        Tracing and lowering hold the GIL, so they run here one after another, the gradient
+        program (the longest compile) first; each lowered program is compiled at once in a
+        pool of one thread per core, and XLA's compilation releases the GIL, so the compiles
+        run on the cores side by side and overlap the lowering of the programs after them
+        (they gain nothing where other processes keep every core busy: docs/performance.md).
+        jit keeps what ``lower(...).compile()`` makes, so the run's calls with the same
+        inputs compile nothing, and the programs go to the persistent compilation cache as
+        a first call's would.
+        """
+        todo = [entry for entry in reversed(self.first_programs(iteration)) if self.first_call(*entry[:2])]
+        calls = [call for *_, entry_calls in todo for call in entry_calls]
+        if not calls:
+            return 0
+        pool = ThreadPoolExecutor(min(len(calls), host_core_count()), thread_name_prefix="rise-jax-compile")
+        futures, seen = [], set()
+        try:
+            for label, count, entry_calls in todo:
+                log(f"compiling the {label} ({count} draws)...")
+                for fn, inputs in entry_calls:
+                    signature = _signature(fn, inputs)
+                    if signature not in seen:  # e.g. the evaluation on equal training and held-out batches
+                        seen.add(signature)
+                        futures.append(pool.submit(fn.lower(*inputs).compile))
+            self._compiled.extend(f.result() for f in futures)  # a compile's error is raised here
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
+        return len(futures)
 
     def validation_status(self, gains, stream: int) -> np.ndarray:
         """Status codes (heldout_draws,) of ``gains`` on one chunk of validation draws (a
@@ -346,6 +428,15 @@ class Tuner:
         costs, m = self.placement.gather(
             self.scenario_fn(self.place(gains), p.nominal, draws.params, p.scenario, draws.disturbance, keys))
         return heldout_report(costs, m, p.settings)
+
+
+def _signature(fn, inputs) -> tuple:
+    """What jit keys a compiled program on: the function and every input's shape, dtype,
+    weak type and sharding (None for a numpy input, which jit places itself)."""
+    leaves, tree = jax.tree.flatten(inputs)
+    return (id(fn), tree) + tuple(
+        (np.shape(x), str(getattr(x, "dtype", type(x))), bool(getattr(getattr(x, "aval", None), "weak_type", False)),
+         getattr(x, "sharding", None)) for x in leaves)  # fmt: skip
 
 
 def _draw_set(sampler, seed: int, stream: int, count: int, scenario=None, family=None, dtype=np.float64,

@@ -1,7 +1,13 @@
 """What a repeated command skips: the traced programs kept beside the compilation cache
-(rise_jax.files.programs), and scipy's import (the command filter's matrix exponential)."""
+(rise_jax.files.programs), scipy's import (the command filter's matrix exponential), and
+as the ``rise-jax`` program most of the garbage collector's work and the interpreter's
+teardown (rise_jax.cli.main)."""
 
+import gc
 import json
+import os
+import subprocess
+import sys
 from typing import NamedTuple
 
 import jax
@@ -11,10 +17,11 @@ import pytest
 import scipy.linalg
 from cli_helpers import run_cli
 
+import rise_jax.cli.main as cli_main
 import rise_jax.cli.simulate as simulate_cli
-from rise_jax.files import programs
 from rise_jax.cli.main import main
 from rise_jax.controllers.cascade import ControlSettings, command_filter_matrices, small_expm
+from rise_jax.files import programs
 
 
 @pytest.mark.parametrize("wn, zeta, dt", [(20.0, 1.0, 1e-3), (20.0, 0.7, 5e-3), (3.0, 2.5, 0.02), (200.0, 0.3, 0.05)])
@@ -139,3 +146,50 @@ def test_cache_info_counts_and_clear_deletes_the_kept_programs(tmp_path, capsys,
     code, out, _ = run_cli(main, ["cache", "clear"], capsys)
     assert code == 0 and "and 1 traced program," in out
     assert not list((tmp_path / programs.FOLDER).glob("*"))
+
+
+def test_main_called_in_process_leaves_the_garbage_collector_alone(tmp_path, capsys):
+    before, frozen = gc.get_threshold(), gc.get_freeze_count()
+    assert main(["cache", "info"]) == 0
+    assert gc.get_threshold() == before and gc.get_freeze_count() == frozen
+    assert "entries" in capsys.readouterr().out
+
+
+def test_the_program_runs_the_exit_handlers_and_ends_without_teardown(tmp_path):
+    """As the rise-jax program: the exit code is the command's, its output and the exit
+    handlers' come out in order, and a module's teardown hook never runs."""
+    script = (
+        "import atexit, sys\n"
+        "class Teardown:\n"
+        "    def __del__(self): print('teardown', flush=True)\n"
+        "keep = Teardown()  # a module global: only the interpreter's teardown deletes it\n"
+        "atexit.register(lambda: print('exit handler', flush=True))\n"
+        "from rise_jax.cli.main import main\n"
+        "sys.argv = ['rise-jax', *sys.argv[1:]]\n"
+        "print('returned', main())\n"
+    )
+    env = dict(os.environ, RISE_JAX_CACHE_DIR=str(tmp_path / "cache"))
+    run = lambda *words: subprocess.run([sys.executable, "-c", script, *words], capture_output=True, text=True,
+                                        env=env, timeout=120, check=False)  # fmt: skip
+    ok = run("cache", "info")
+    assert ok.returncode == 0, ok.stderr
+    lines = ok.stdout.splitlines()
+    assert lines[-1] == "exit handler" and "teardown" not in lines and "returned 0" not in lines, lines
+    assert any(line.startswith("entries") for line in lines)
+    bad = run("simulate", "--scenario", "9", "--out", str(tmp_path / "run"))
+    assert bad.returncode == 2 and bad.stdout.splitlines()[-1] == "exit handler", (bad.returncode, bad.stdout)
+    assert len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+
+
+@pytest.mark.parametrize(
+    "words, several",
+    [(["montecarlo", "--draws", "2", "--out", "d"], False),
+     (["montecarlo", "--draws", "2", "--num-processes", "1", "--out", "d"], False),
+     (["montecarlo", "--draws", "2", "--num-processes", "2", "--process-id", "1", "--coordinator", "h:1", "--out", "d"],
+      True),
+     (["tune", "--cluster", "--out", "d"], True), (["simulate", "--out", "d"], False)],
+)  # fmt: skip
+def test_a_multi_process_run_keeps_the_normal_exit(words, several):
+    """Its distributed runtime shuts down with the interpreter, so only one-process runs skip the teardown."""
+    parser, _ = cli_main._parser_for(words)
+    assert cli_main._asked_for_processes(parser.parse_args(words)) is several

@@ -26,13 +26,24 @@ too and given half a second to finish its own clean-up, one line is printed, and
 process ends at once (``os._exit``): the computation stops with it, and the kernel drops
 the folder's lock only then. Called as a function (``main(argv)``), the work runs in the
 caller's thread and an interrupt is handled the same way without ending the process.
+
+**A short-lived process.** As the ``rise-jax`` program, the command also owns the
+interpreter's memory management: the cyclic garbage collector runs far less often
+(importing and tracing JAX allocate millions of small objects, and at CPython's default
+threshold one ``simulate`` collected about 440 times), what is alive once the inputs are
+prepared (modules, the model) is frozen out of its scans, and once the exit handlers have
+run (``atexit``: JAX's, logging's) the process ends without tearing its modules down,
+which took longer than a short run's figures. A multi-process run exits normally. Called
+as ``main(argv)``, the command changes none of these.
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import ctypes
+import gc
 import io
 import os
 import re
@@ -176,13 +187,15 @@ def _sigterm_as_interrupt():
 def main(argv=None) -> int:
     """Run one command; returns its exit code. ``argv`` None: this process is the ``rise-jax``
     program (work in a worker thread; an interrupt ends the process, module docstring)."""
+    owns_process = argv is None
+    if owns_process:
+        gc.set_threshold(*_COLLECTOR_THRESHOLDS)
     words = sys.argv[1:] if argv is None else [str(w) for w in argv]
     parser, loaded = _parser_for(words)
     args = parser.parse_args(words)
     command = loaded[args.command]
     prefix = f"rise-jax {command.name}"
     take_warnings()  # none left over from an earlier call in this process
-    owns_process = argv is None
     code = None
     with _sigterm_as_interrupt():
         try:
@@ -208,7 +221,21 @@ def main(argv=None) -> int:
         finally:
             if owns_process and code in (130, 143):
                 _end_process(code)
+    if owns_process and not _asked_for_processes(args):
+        atexit._run_exitfuncs()  # what a normal exit runs, then no module teardown
+        _end_process(code)
     return code
+
+
+# Generation 0 is collected after 50000 net allocations instead of 700; the older
+# generations keep CPython's ratio to it (10).
+_COLLECTOR_THRESHOLDS = (50_000, 10, 10)
+
+
+def _asked_for_processes(args) -> bool:
+    """Flags of a multi-process run: its distributed runtime shuts down with the interpreter."""
+    return (getattr(args, "coordinator", None) is not None or bool(getattr(args, "cluster", False))
+            or getattr(args, "process_id", None) is not None or (getattr(args, "num_processes", None) or 1) > 1)  # fmt: skip
 
 
 def _out_of_memory(exc: BaseException) -> str:
@@ -262,6 +289,8 @@ def _run(command: Command, args, owns_process: bool = False, words: list[str] | 
         write_json(marker, dict(record, finished=False))  # first: a stopped run still leaves its record
         for line in take_warnings():  # the inputs passed: now the warnings about them
             print(line, file=sys.stderr)
+        if owns_process:
+            gc.freeze()  # what is alive now (modules, the model) lives until the end
         try:
             code = _work(work, folder.path, owns_process)
         except UsageError:

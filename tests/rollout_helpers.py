@@ -21,12 +21,22 @@ def rk4_hold(model, params, disturbance, q, qd, u, t, dt, substeps):
         qq, vv = x[: model.n_dof], x[model.n_dof :]
         return jnp.concatenate([vv, forward_dynamics(model, params, qq, vv, u, disturbance(tau))])
 
+    # The textbook stages k1 = f(x, ti), k2 = f(x + dt/2 k1, ti + dt/2),
+    # k3 = f(x + dt/2 k2, ti + dt/2), k4 = f(x + dt k3, ti + dt): stage i at
+    # x + step[i] k_{i-1} and ti + offset[i]. They are an inner scan, so the dynamics appear
+    # once in the compiled program; four inlined copies take XLA 2-3 x as long to compile.
+    step = jnp.array([0.0, 0.5 * dt, 0.5 * dt, dt])
+    offset = jnp.array([0.0, 0.5 * dt, 0.5 * dt, dt])
+
     def substep(i, x):
         ti = t + i * dt
-        k1 = f(x, ti)
-        k2 = f(x + 0.5 * dt * k1, ti + 0.5 * dt)
-        k3 = f(x + 0.5 * dt * k2, ti + 0.5 * dt)
-        k4 = f(x + dt * k3, ti + dt)
+
+        def stage(k, coeff):
+            h, tau = coeff
+            k = f(x + h * k, ti + tau)
+            return k, k
+
+        _, (k1, k2, k3, k4) = jax.lax.scan(stage, jnp.zeros_like(x), (step, offset))
         return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
     x = jax.lax.fori_loop(0, substeps, substep, jnp.concatenate([q, qd]))

@@ -112,13 +112,15 @@ def test_suffix_and_mp4(flight, paper, tmp_path):
 
 def test_cli_animate(tmp_path, capsys):
     out = tmp_path / "sim"
-    argv = ["simulate", "--duration", "0.3", "--animate", "a.gif", "--out", str(out)]
+    # 0.02 s: the rollout tests/test_cli.py's `simulate --duration 0.02` compiles too; played
+    # at 0.07 simulated seconds per second, 20 fps is a frame every 3.5 ms of the log.
+    argv = ["simulate", "--duration", "0.02", "--animate", "a.gif", "--animate-speed", "0.07", "--out", str(out)]
     code, stdout, err = run_cli(main, argv, capsys)
     assert code == 0, err
     lines = stdout.splitlines()
     assert "status ok" in lines[0] and lines[-1].startswith("animation at 20 fps")  # after the metrics
     with Image.open(out / "a.gif") as gif:
-        assert gif.n_frames == 6  # 0 .. 0.25 s (the log ends at 0.299 s)
+        assert gif.n_frames == 6  # 0 .. 0.0175 s (the log ends at 0.019 s)
     assert (out / "errors.png").exists() and (out / "metrics.json").exists()
 
 

@@ -193,7 +193,9 @@ def test_gradient_of_cost_matches_finite_differences(paper):
 
     gains = default_gains("rise")
     value_and_grad = jax.jit(jax.value_and_grad(cost))
-    cost_jit = jax.jit(cost)
+    # The differences evaluate the cost with the same compiled program as the gradient
+    # (its value output): one compile of the rollout instead of two.
+    cost_jit = lambda g: value_and_grad(g)[0]  # noqa: E731
     _, grad = value_and_grad(gains)
     checks = [("K_up", 0), ("Lambda_u1", 1), ("K_u", 0), ("rho_u", None), ("K_fp", 1), ("Lambda_f3", 4)]
     for name, index in checks:

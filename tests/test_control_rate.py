@@ -78,14 +78,13 @@ def test_rate_excess_is_zero_inside_and_smooth_outside():
     assert coordinate_names(2)[-1] == "joint2"
 
 
-def test_restoration_moves_only_the_gains_acting_on_the_violated_coordinate(case):
-    """From the hand gains on light draws: after restoration every training draw has c <= limit,
-    the last joint's K_f moved down, and no gain of the u, attitude or first-joint channels moved."""
-    model, nominal, light, hand, _, _, scenario = case
-    hand_np = {k: np.asarray(v) for k, v in hand.items()}
-    problem = Problem(model, nominal, scenario, "rise", hand_np, SimSettings(duration=0.1, saturate=True),
-                      UncertaintySpec(), LossConfig())  # fmt: skip
-    tuner = Tuner(problem, TuneConfig(draws=4, heldout_draws=1), GainParametrization("rise", hand_np))
+def test_restoration_moves_only_the_gains_acting_on_the_violated_coordinate(case, family_tuner):
+    """From the hand gains on the family tuner's two training draws (its last joint's c > 2 on
+    one of them): after restoration every training draw has c <= limit, the last joint's K_f moved down, and
+    no gain of the u, attitude or first-joint channels moved. (The family tuner's control-rate
+    program is the one the gradient test below restores with: one compile for both.)"""
+    hand = case[3]
+    tuner = family_tuner
     z0 = tuner.param.initial_z
     assert float(jnp.max(tuner.control_rate(z0, 0)[0])) > CONTROL_RATE_LIMIT
     z, steps = restore_control_rate(tuner, z0, 0)

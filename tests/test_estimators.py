@@ -198,10 +198,13 @@ def test_jit_vmap_and_gradients_through_sensor_and_estimator(model):
         return jnp.sum(jnp.sin(q_hat) @ weights) + jnp.sum((qd_hat @ weights) ** 2)
 
     noise = jnp.float64(1e-3)
-    grad_v, grad_noise = jax.jit(jax.grad(loss, argnums=(0, 1)))(qd0, noise)
+    value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
+    _, (grad_v, grad_noise) = value_and_grad(qd0, noise)
     eps = 1e-6
     steps = jnp.concatenate([jnp.eye(model.n_dof + 1), -jnp.eye(model.n_dof + 1)]) * eps
-    values = jax.jit(jax.vmap(lambda d: loss(qd0 + d[:-1], noise + d[-1])))(steps)
+    # The differences evaluate the loss with the gradient's compiled program (its value
+    # output), so the check compiles the loss once.
+    values = jnp.stack([value_and_grad(qd0 + d[:-1], noise + d[-1])[0] for d in steps])
     fd = np.asarray(values[: model.n_dof + 1] - values[model.n_dof + 1 :]) / (2 * eps)
     assert np.all(np.isfinite(grad_v)) and np.isfinite(float(grad_noise)) and float(grad_noise) != 0.0
     np.testing.assert_allclose(np.append(grad_v, grad_noise), fd, rtol=1e-6, atol=1e-8)

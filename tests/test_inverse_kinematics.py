@@ -173,21 +173,28 @@ def test_two_joint_arm_least_squares_round_trip():
     fk = jax.jit(jax.vmap(lambda t: _fk(model, nominal, com, joint_ref(t)[4:], t) - tool(t)))
     error = np.linalg.norm(np.asarray(fk(jnp.linspace(0.0, T_END, 401))), axis=1)
     assert error.max() <= 1e-9, error.max()
-    # Out of the plane: no exact solution, the least-squares point is reported.
-    off_plane = sinusoids([[(0.3, W, COS)], [(0.01, W, 0.0)], [(0.1, W, 0.0)]], offsets=p0)
+    # Out of the plane (the same path plus a y wobble): no exact solution, the least-squares
+    # point is reported. The same term table as the in-plane path runs its compiled solve.
+    off_plane = sinusoids(
+        [[(0.3, W, COS), (0.03, 2 * W, 0.0)], [(0.01, W, 0.0)], [(0.1, W, 0.0), (0.03, W, 0.0)]], offsets=p0
+    )
     with pytest.raises(ValueError, match=r"out of reach at t = 0\.02 s"):
         solve_ik(model, nominal, off_plane, com, solution.t, theta0)
 
 
 def test_closed_loop_tracks_an_ik_reference(arm3):
     """A 0.2 s RISE rollout of the 3-joint arm, from rest on an IK reference (CoM hovering,
-    the tool on a small 3-D path), follows the tool to well under a millimetre."""
+    the tool on a small 3-D path: a smooth spline through four points of a slow wobble),
+    follows the tool to well under a millimetre."""
     model, nominal = arm3[0], arm3[1]
     p0 = np.asarray(hover_tool_position(model, nominal, jnp.asarray(THETA0), jnp.zeros(3), 0.0))
-    terms = [[(0.02, W, 0.0)], [(0.02, W, COS)], [(0.01, 2 * W, 0.0)]]
-    tool = sinusoids(terms, offsets=p0 - np.array([0.0, 0.02, 0.0]))
-    base = Scenario(reference=sinusoids([[]] * 7), disturbance=sinusoids([[]] * 9))
     duration = 0.2
+    # A 4-waypoint spline tool path over a plain Sinusoids CoM reference: the input
+    # structure of test_scenario_file_end_effector_waypoints, so both run one compiled solve.
+    t = np.linspace(0.0, duration, 4)
+    wobble = np.stack([0.02 * np.sin(W * t), 0.02 * np.cos(W * t) - 0.02, 0.01 * np.sin(2 * W * t)])
+    tool = interpolating_spline([(t, p0[c] + wobble[c]) for c in range(3)])
+    base = Scenario(reference=sinusoids([[]] * 7), disturbance=sinusoids([[]] * 9))
     scenario, solution = end_effector_scenario(model, nominal, tool, base, duration, theta0=THETA0)
     assert solution.residual.max() <= 1e-9
     run = jax.jit(make_rollout(model, "rise", SimSettings(duration=duration, record=False, final_window=0.1)))

@@ -111,15 +111,21 @@ def test_instantaneous_rotors_equal_the_ideal_actuator_in_closed_loop(paper):
     gains = rise_jax.default_gains("rise", model, nominal)
     true = scale_params(nominal, 1.3)
     ideal = jax.jit(make_rollout(model, "rise", base))(true, nominal, gains, scenario)
-    rotor = jax.jit(make_rollout(model, "rise", base.replace(realism=instant)))(true, nominal, gains, scenario)
+    # The rotor constants passed as arguments (they are traced): the instantaneous and the
+    # lagging rotors below run one compiled rollout.
+    rotors = jax.jit(make_rollout(model, "rise", base.replace(realism=instant)))
+    rotor = rotors(true, nominal, gains, scenario, realism_params=instant.default_params(model))
     assert int(rotor.metrics.status) == 0
     assert float(jnp.max(rotor.metrics.max_undelivered_command)) < 1e-9  # every command was feasible
     for field in ("q", "qd"):
         diff = float(jnp.max(jnp.abs(getattr(ideal.trajectory, field) - getattr(rotor.trajectory, field))))
         assert diff < 1e-6, (field, diff)
     # and a lag that is visible, for contrast
-    lagged = jax.jit(make_rollout(model, "rise", base.replace(realism=replace(instant, time_constants=(0.03, 0.06)))))
-    slow = lagged(true, nominal, gains, scenario)
+    lag = replace(instant, time_constants=(0.03, 0.06)).default_params(model)
+    np.testing.assert_array_equal(lag.actuator.rotor_time_constant_up, 0.03)
+    np.testing.assert_array_equal(lag.actuator.rotor_time_constant_down, 0.06)
+    slow = rotors(true, nominal, gains, scenario, realism_params=lag)
+    assert rotors._cache_size() == 1
     assert float(jnp.max(jnp.abs(slow.trajectory.q - ideal.trajectory.q))) > 1e-4
 
 

@@ -125,24 +125,26 @@ def test_batch_equals_a_loop_of_single_rollouts(problem, mc6):
 
 
 def test_chunk_split_and_key_type_do_not_change_results(problem, runner, mc6):
-    """3 draws (one padded chunk) and a typed key: the same bits as the first 3 of the 6-draw run."""
+    """5 draws (a full chunk, then one draw padded with 3) and a typed key: the same bits as
+    the first 5 of the 6-draw run (whose second chunk holds 2 draws). Both runs' chunks are
+    CHUNK draws, so they run one compiled batch."""
     model, nominal, gains, scenario, settings = problem
     for key in (jax.random.PRNGKey(SEED), jax.random.key(SEED)):
-        r3 = run_montecarlo(
-            model, "rise", nominal, gains, scenario, SPEC, key, 3, settings, CHUNK, batch_rollout=runner
+        r5 = run_montecarlo(
+            model, "rise", nominal, gains, scenario, SPEC, key, 5, settings, CHUNK, batch_rollout=runner
         )
-        _assert_trees_equal(r3.metrics, jax.tree.map(lambda x: x[:3], mc6.metrics))
-        _assert_trees_equal(r3.draws, jax.tree.map(lambda x: x[:3], mc6.draws))
+        _assert_trees_equal(r5.metrics, jax.tree.map(lambda x: x[:5], mc6.metrics))
+        _assert_trees_equal(r5.draws, jax.tree.map(lambda x: x[:5], mc6.draws))
 
 
 def test_a_chunk_larger_than_the_run_simulates_no_padding(problem, runner, mc6):
-    """2 draws with a chunk of 100 000: the batch is the 2 draws (padded to the devices), with
-    the 6-draw run's bits."""
+    """4 draws with a chunk of 100 000: the batch is the 4 draws (padded to the devices), with
+    the 6-draw run's bits. 4 draws: the batch size the module's runner has compiled."""
     model, nominal, gains, scenario, settings = problem
-    r2 = run_montecarlo(model, "rise", nominal, gains, scenario, SPEC, jax.random.PRNGKey(SEED), 2, settings,
+    r4 = run_montecarlo(model, "rise", nominal, gains, scenario, SPEC, jax.random.PRNGKey(SEED), 4, settings,
                         100_000, batch_rollout=runner)  # fmt: skip
-    assert r2.chunk == padded_chunk(2, r2.n_devices) and len(np.asarray(r2.metrics.status)) == 2
-    _assert_trees_equal(r2.metrics, jax.tree.map(lambda x: x[:2], mc6.metrics))
+    assert r4.chunk == padded_chunk(4, r4.n_devices) and len(np.asarray(r4.metrics.status)) == 4
+    _assert_trees_equal(r4.metrics, jax.tree.map(lambda x: x[:4], mc6.metrics))
 
 
 def test_divergent_draws_fail_alone(problem, runner, mc6):

@@ -17,8 +17,10 @@ from cli_helpers import run_cli
 from rise_jax.batch.processes import check_processes
 from rise_jax.cli.main import main
 
-# The settings of tests/test_montecarlo_cli.py (its one-device program is reused), 16 draws.
-ARGV = ["montecarlo", "--scenario", "2", "--duration", "0.3", "--draws", "16", "--chunk", "4", "--seed", "42",
+# The arm-less multirotor of tests/data/no_arm.toml (the engine splits draws whatever the
+# vehicle, and its programs compile in a fraction of the paper arm's time), 16 draws.
+ARGV = ["montecarlo", "--model", str(Path(__file__).parent / "data" / "no_arm.toml"), "--scenario", "2",
+        "--duration", "0.3", "--draws", "16", "--chunk", "4", "--seed", "42",
         "--com-offset", "0.005", "--disturbance-amplitude", "0.2", "--disturbance-phase", "0.3"]  # fmt: skip
 # Process 1 dies (SIGKILL) once its first chunk is done, while process 0 goes on to the next.
 DIES_AFTER_ONE_CHUNK = """

@@ -10,6 +10,9 @@ from pathlib import Path
 import pytest
 
 ENTRY = Path(sys.executable).with_name("rise-jax")
+# The arm-less multirotor: the cache's behaviour does not depend on the vehicle, and its
+# rollout compiles in about half the time of the paper arm's.
+SIMULATE = ("simulate", "--model", str(Path(__file__).parent / "data" / "no_arm.toml"), "--duration", "0.02")
 pytestmark = pytest.mark.skipif(not ENTRY.exists(), reason="the rise-jax script is installed by pip install -e .")
 
 
@@ -24,7 +27,7 @@ def _rise(*argv, cache, **kwargs):
 def test_an_unwritable_cache_folder_is_said_once_and_the_run_goes_on(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("")
-    proc = _rise("simulate", "--duration", "0.02", "--out", str(tmp_path / "o"), cache=blocker / "cache")
+    proc = _rise(*SIMULATE, "--out", str(tmp_path / "o"), cache=blocker / "cache")
     assert proc.returncode == 0, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if "compilation cache" in line]
     assert len(lines) == 1 and "cannot be written" in lines[0] and str(blocker / "cache") in lines[0]
@@ -32,14 +35,14 @@ def test_an_unwritable_cache_folder_is_said_once_and_the_run_goes_on(tmp_path):
 
 def test_an_entry_replaced_by_another_is_survived_and_info_and_clear_work(tmp_path):
     cache = tmp_path / "cache"
-    first = _rise("simulate", "--duration", "0.02", "--out", str(tmp_path / "a"), cache=cache)
+    first = _rise(*SIMULATE, "--out", str(tmp_path / "a"), cache=cache)
     assert first.returncode == 0, first.stderr
     entries = sorted(cache.glob("*-cache"), key=lambda p: p.stat().st_size)
     assert len(entries) >= 2 and (cache / "rise-jax-manifest.json").exists()
     # The largest entry (the rollout) now holds a small, valid entry of another program: JAX
     # would load it for the rollout and fail inside XLA.
     shutil.copyfile(entries[0], entries[-1])
-    second = _rise("simulate", "--duration", "0.02", "--out", str(tmp_path / "b"), cache=cache)
+    second = _rise(*SIMULATE, "--out", str(tmp_path / "b"), cache=cache)
     assert second.returncode == 0, second.stderr
     assert "Traceback" not in second.stderr and "deleted 1 entry" in second.stderr
 

@@ -40,14 +40,16 @@ def test_samples_lie_in_their_ranges_and_under_the_caps():
     np.testing.assert_array_equal(np.asarray(again.reference.phase), np.asarray(ref.phase)[[5, 17]])
 
 
-def test_a_rollout_vmaps_over_sampled_scenarios(paper):
+def test_a_rollout_vmaps_over_sampled_scenarios(no_arm):
+    """Sampled scenarios stack into a batch one vmapped rollout runs; each draw its own flight.
+    On the arm-less multirotor (the batching does not depend on the arm; it compiles faster)."""
     from rise_jax.controllers.gains import default_gains
     from rise_jax.loop.rollout import OK, SimSettings, make_rollout
 
-    model, nominal = paper
-    batch = sample_scenarios(default_family(2), jax.random.key(2), np.arange(3))
+    model, nominal = no_arm
+    batch = sample_scenarios(default_family(0), jax.random.key(2), np.arange(3))
     run = jax.jit(jax.vmap(make_rollout(model, "rise", SimSettings(duration=0.05, record=False)), (None, None, None, 0)))
-    metrics = run(nominal, nominal, default_gains("rise"), batch).metrics
+    metrics = run(nominal, nominal, default_gains("rise", model, nominal), batch).metrics
     assert np.all(np.asarray(metrics.status) == OK)
     assert len(set(np.round(np.asarray(metrics.tracking_cost), 15))) == 3
 

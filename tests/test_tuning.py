@@ -1,8 +1,8 @@
 """Gain tuning: parametrisation, batch-loss gradients, checkpointing, resume, baselines.
 
 The paper's arm (0.3 s, 3 draws) is used where the test is about its gains or gradient;
-the loop, checkpoint and resume tests run the arm-less multirotor of tests/data/no_arm.toml
-(0.2-0.3 s, 2 draws), whose compiles take a few seconds.
+the loop, checkpoint, resume and failure-aware loss tests run the arm-less multirotor of
+tests/data/no_arm.toml (0.2-0.3 s, 2 draws), whose programs compile in a fraction of the arm's time.
 """
 
 import csv
@@ -114,12 +114,20 @@ def test_batch_loss_gradient_matches_finite_differences(tuner):
         assert abs(float(grad[i]) - fd) <= 1e-4 * max(abs(fd), 1e-10), (i, float(grad[i]), fd)
 
 
-def test_divergent_draw_does_not_poison_the_gradient(problem, tuner):
-    z = tuner.param.initial_z
+def _light_first_draw(tuner):
+    """(z, params, disturbances, keys): the tuner's training draws with the first draw's base at
+    5 % of its mass, so its thrust command crosses 0 within a few steps."""
     draws, keys, _ = tuner.training_draws(0)
-    params = draws.params._replace(link_mass=draws.params.link_mass.at[0].multiply(40.0))
-    params = params._replace(base_mass=params.base_mass.at[0].multiply(0.05))
-    loss, grad, info = tuner.batch_loss(z, params, draws.disturbance, keys)
+    params = draws.params._replace(base_mass=draws.params.base_mass.at[0].multiply(0.05))
+    return tuner.param.initial_z, params, draws.disturbance, keys
+
+
+def test_divergent_draw_does_not_poison_the_gradient(small):
+    """The arm-less multirotor's loss program (``small``, shared with the run tests below):
+    one draw that fails leaves the other's status and the gradient finite."""
+    problem, tuner = small.problem, small
+    z, params, disturbances, keys = _light_first_draw(tuner)
+    loss, grad, info = tuner.batch_loss(z, params, disturbances, keys)
     ok = np.asarray(info.ok)
     assert not ok[0] and ok[1:].all()
     assert np.all(np.isfinite(np.asarray(grad)))
@@ -129,21 +137,18 @@ def test_divergent_draw_does_not_poison_the_gradient(problem, tuner):
     assert float(loss) == pytest.approx(float(np.mean(np.asarray(info.costs))))
 
 
-def test_failing_draw_has_a_gradient_that_lowers_its_cost(problem, tuner):
+def test_failing_draw_has_a_gradient_that_lowers_its_cost(small):
     """Failure-aware loss: a failed draw's cost (tracking up to the failure + safety margins +
-    lost horizon) has a finite, nonzero gradient, and a step against it lowers that cost."""
-    z = tuner.param.initial_z
-    draws, keys, _ = tuner.training_draws(0)
-    # A heavy first link on a light base: the thrust command crosses 0 after ~10 steps.
-    params = draws.params._replace(
-        link_mass=draws.params.link_mass.at[0, 0].multiply(10.0), base_mass=draws.params.base_mass.at[0].multiply(0.5)
-    )
-    _, _, info = tuner.batch_loss(z, params, draws.disturbance, keys)
+    lost horizon) has a finite, nonzero gradient, and a step against it lowers that cost
+    (the arm-less multirotor on a light base, ``small``'s loss program)."""
+    tuner = small
+    z, params, disturbances, keys = _light_first_draw(tuner)
+    _, _, info = tuner.batch_loss(z, params, disturbances, keys)
     assert not bool(info.ok[0]) and bool(info.used[0])
     g = np.asarray(info.grads[0])
     assert np.all(np.isfinite(g)) and np.linalg.norm(g) > 0
     assert float(info.metrics.safety_violation[0].sum()) > 0  # the margins saw it coming
-    _, _, after = tuner.batch_loss(z - 0.02 * g / np.linalg.norm(g), params, draws.disturbance, keys)
+    _, _, after = tuner.batch_loss(z - 0.02 * g / np.linalg.norm(g), params, disturbances, keys)
     assert float(after.costs[0]) < float(info.costs[0])
 
 

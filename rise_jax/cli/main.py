@@ -55,7 +55,7 @@ from importlib import metadata
 from pathlib import Path
 
 from rise_jax.batch.devices import device_count_warning, use_cpu_cores
-from rise_jax.batch.processes import is_writer, start_processes
+from rise_jax.batch.processes import check_processes, is_writer, start_processes
 from rise_jax.cli import Command, UsageError, hold, take_warnings, warn
 from rise_jax.cli.cache import enable_compilation_cache, record_entries
 from rise_jax.files.output_files import LOCK_NAME, RUN_MARKER, FolderError, OutputFolder, write_json
@@ -233,9 +233,14 @@ _COLLECTOR_THRESHOLDS = (50_000, 10, 10)
 
 
 def _asked_for_processes(args) -> bool:
-    """Flags of a multi-process run: its distributed runtime shuts down with the interpreter."""
-    return (getattr(args, "coordinator", None) is not None or bool(getattr(args, "cluster", False))
-            or getattr(args, "process_id", None) is not None or (getattr(args, "num_processes", None) or 1) > 1)  # fmt: skip
+    """The flags join a multi-process run (``check_processes``): its distributed runtime shuts
+    down with the interpreter. Flags that name no valid setup joined nothing."""
+    if not hasattr(args, "coordinator"):
+        return False
+    try:
+        return check_processes(args.coordinator, args.num_processes, args.process_id, auto=args.cluster)
+    except ValueError:
+        return False
 
 
 def _out_of_memory(exc: BaseException) -> str:

@@ -1,7 +1,10 @@
 """One call from a notebook: ``rise_jax.simulate(...)`` -> metrics, trajectory, plot.
 
 It resolves the same inputs as ``rise-jax simulate`` (model and scenario files, gains
-files or dicts, the paper's defaults) and runs one jitted closed-loop rollout.
+files or dicts, the paper's defaults) and runs one jitted closed-loop rollout: the same
+program as the command's, so with JAX's compilation cache on (``rise_jax.cli.cache``) the two
+share it, and a repeated call in a new process loads the traced program instead of tracing
+(:func:`rise_jax.files.programs.compile_program`).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import numpy as np
 from rise_jax.batch.uncertainty import scale_params
 from rise_jax.controllers import ControlSettings
 from rise_jax.controllers.gains import load_gains_control
+from rise_jax.files.programs import compile_program
 from rise_jax.loop.metrics import rollout_dict
 from rise_jax.loop.problem import load_problem, resolve_gains
 from rise_jax.loop.realism import Realism, load_realism
@@ -110,8 +114,9 @@ def simulate(
         run_settings = run_settings.replace(realism=realism if isinstance(realism, Realism) else load_realism(realism))
     run = jax.jit(make_rollout(problem.model, controller, run_settings))
     true_params = scale_params(problem.nominal, 1.0 + scale)
-    key = jax.random.PRNGKey(seed)
-    result = jax.block_until_ready(run(true_params, problem.nominal, resolved, problem.scenario, key))
+    args = (true_params, problem.nominal, resolved, problem.scenario, jax.random.PRNGKey(seed))
+    compiled = compile_program(run, args, (problem.model, controller, run_settings))
+    result = jax.block_until_ready(compiled(*args))
     trajectory = jax.tree.map(np.asarray, result.trajectory)
     return SimulationResult(rollout_dict(result.metrics, run_settings), result.metrics, trajectory, controller,
                             run_settings, problem.model, problem.nominal)  # fmt: skip

@@ -78,7 +78,8 @@ def test_rotors_and_failure_caption(paper, tmp_path):
     from rise_jax.reports.animation import _scene
 
     model, params = paper
-    result = rise_jax.simulate(duration=0.05, realism="lab")
+    # 0.3 s: the program tests/test_realism_cli.py's `simulate --realism lab --duration 0.3` compiles
+    result = rise_jax.simulate(duration=0.3, realism="lab")
     assert result.trajectory.rotor_thrust.shape[1] == 6
     metrics = {"status": "tracking-lost", "failure_time_s": 0.02}
     scene = _scene(result, model, params, np.array([0, 10, 30]), None, metrics, "", (6.0, 5.0), 80)

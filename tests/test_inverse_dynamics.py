@@ -37,15 +37,19 @@ def test_inverse_dynamics_equals_dense_eom(path):
     """ID(q, qd, qdd) = M qdd + C qd + G with the dense M, autodiff-Lagrangian C qd and g sum m J_z."""
     model, params = _load(path)
     rng = np.random.default_rng(11)
-    for k in range(5):
-        q, qd, _, _ = _state(model, k)
-        qdd = jnp.asarray(rng.normal(size=model.n_dof) * 3.0)
+
+    @jax.jit  # one program for the five states (op by op, each state would trace the autodiff again)
+    def both(q, qd, qdd):
         jac = body_jacobians(model, params, q)
         gravity = model.gravity * jnp.einsum("b,bj->j", jac.mass, jac.linear[:, 2, :])
         dense = mass_matrix_from_jacobians(jac) @ qdd + coriolis_term_lagrangian(model, params, q, qd) + gravity
-        np.testing.assert_allclose(
-            inverse_dynamics(model, params, q, qd, qdd), dense, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(dense)))
-        )
+        return inverse_dynamics(model, params, q, qd, qdd), dense
+
+    for k in range(5):
+        q, qd, _, _ = _state(model, k)
+        qdd = jnp.asarray(rng.normal(size=model.n_dof) * 3.0)
+        ours, dense = both(q, qd, qdd)
+        np.testing.assert_allclose(ours, dense, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(dense))))
 
 
 @pytest.mark.parametrize("path", MODELS)

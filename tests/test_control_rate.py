@@ -15,7 +15,7 @@ import rise_jax
 from rise_jax.analysis.control_rate import CONTROL_RATE_LIMIT, coordinate_names, make_rate_factors, rate_excess
 from rise_jax.physics.dynamics import mass_matrix
 from rise_jax.controllers.gains import default_gains, load_gains
-from rise_jax.scenarios.references import paper_scenario
+from rise_jax.scenarios.references import Scenario, paper_scenario
 from rise_jax.scenarios.scenario_family import default_family
 from rise_jax.loop.rollout import SimSettings, initial_state, make_rollout
 from rise_jax.batch.uncertainty import UncertaintySpec
@@ -26,6 +26,12 @@ from tuning.parametrize import GainParametrization
 HAND = "rise_jax/data/gains/rise_hand_tuned.json"
 SETTINGS = SimSettings(duration=0.3, saturate=True, record=True)
 LAST_JOINT = 7  # coordinate index: x, y, z, roll, pitch, yaw, joint1, joint2
+LANES = 16  # the batch of check-gains' and test_tuned_gains' control-rate program (see ``case``)
+
+
+def _lanes(tree):
+    """``tree`` in every lane of a LANES batch, strongly typed (as sampled draws are)."""
+    return jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.asarray(x).dtype), (LANES, *jnp.shape(x))), tree)
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +40,16 @@ def case():
     light = nominal._replace(link_mass=nominal.link_mass.at[1].multiply(0.7))
     hand = {k: jnp.asarray(v) for k, v in load_gains(HAND, model.n_joints, "rise", warn=False)[1].items()}
     table = {k: jnp.asarray(v) for k, v in default_gains("rise").items()}
-    factors = jax.jit(make_rate_factors(model, "rise", SETTINGS))
+    # The factors of one plant, computed by the program check-gains and test_tuned_gains run on
+    # 16 draws of this arm (Table I's controller settings, the 1 ms period; saturation and
+    # duration do not enter it): the plant fills every lane, so the suite compiles it once.
+    axes = (0, None, None, Scenario(reference=None, disturbance=0))
+    batched = jax.jit(jax.vmap(make_rate_factors(model, "rise", SETTINGS), in_axes=axes))
+
+    def factors(true_params, nominal, gains, scenario):
+        lanes = scenario._replace(disturbance=_lanes(scenario.disturbance))
+        return batched(_lanes(true_params), nominal, gains, lanes)[0]
+
     return model, nominal, light, hand, table, factors, paper_scenario(2)
 
 

@@ -12,6 +12,7 @@ per-body uncertainty draws.
 import json
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from cli_helpers import run_cli
@@ -92,6 +93,11 @@ def test_a_reference_that_holds_still_is_one_pose(tmp_path):
     assert rule.description == "scenario still.toml's joint reference holds one pose, q = [0.5, -0.2, 0] rad"
 
 
+def _append_lane(batch, one):
+    """``one`` (unbatched) as the last lane of ``batch`` (leading axis B), in the batch's dtypes."""
+    return jax.tree.map(lambda many, x: jnp.concatenate([many, jnp.asarray(x, many.dtype)[None]]), batch, one)
+
+
 def test_range_rule_keeps_the_control_rate_condition(arm):
     """c_j = h x velocity gain / true inertia at t = 0, where scenario 2 starts with the links
     hanging straight down: joint 1 at its lightest, the worst pose of the range for the
@@ -99,16 +105,18 @@ def test_range_rule_keeps_the_control_rate_condition(arm):
     model, nominal, scenario, _, zero, ranged = arm
     settings = SimSettings(duration=1.0, record=False)
     draws = sample_draws(jax.random.PRNGKey(0), nominal, scenario.disturbance, SPEC, np.arange(8))
+    # The nominal plant (with the scenario's own disturbance) is the batch's 9th lane: one
+    # compiled program for the draws and the nominal, for both rules' gains.
+    plants = _append_lane(draws.params, nominal)
     axes = (0, None, None, Scenario(reference=None, disturbance=0))
     rate = jax.jit(jax.vmap(make_rate_factors(model, "rise", settings), in_axes=axes))
-    batched = scenario._replace(disturbance=draws.disturbance)
+    batched = scenario._replace(disturbance=_append_lane(draws.disturbance, scenario.disturbance))
     names = coordinate_names(model.n_joints)
     worst = {}
     for label, gains in (("zero", zero), ("range", ranged)):
-        factors = np.asarray(rate(draws.params, nominal, gains, batched))
-        nominal_factors = np.asarray(jax.jit(make_rate_factors(model, "rise", settings))(nominal, nominal, gains,
-                                                                                        scenario))  # fmt: skip
-        worst[label] = np.maximum(factors.max(axis=0), nominal_factors)
+        factors = np.asarray(rate(plants, nominal, gains, batched))
+        assert factors.shape == (9, 6 + model.n_joints)
+        worst[label] = factors.max(axis=0)  # the 8 draws' and the nominal's (row 8)
         assert np.all(worst[label] <= CONTROL_RATE_LIMIT), dict(zip(names, worst[label].round(3)))
     j1 = names.index("joint1")
     # The range rule raises joint 1's factor (its K_f is 53x q = 0's), and keeps it below the limit.

@@ -8,9 +8,9 @@ import pytest
 import rise_jax
 from rise_jax.analysis.sampled_loop import analysis_window, make_loop_spectrum
 from rise_jax.batch.uncertainty import UncertaintySpec
-from rise_jax.loop.realism import Realism, load_realism
+from rise_jax.loop.realism import Realism, load_realism, realism_for_key
 from rise_jax.loop.rollout import OK, SimSettings, make_rollout
-from rise_jax.scenarios.references import paper_scenario
+from rise_jax.scenarios.references import Scenario, paper_scenario
 from tuning.loss import LossConfig
 from tuning.optimize import Problem, TuneConfig, Tuner, restore_stability
 from tuning.parametrize import GainParametrization
@@ -34,14 +34,44 @@ def _spectrum_and_status(model, nominal, realism, duration=4.0):
     return spectrum, int(metrics.status)
 
 
+CHECK_GAINS_DRAWS = 16  # the draws of tests/test_theory.py's check-gains runs
+
+
+def _lanes(tree, count=CHECK_GAINS_DRAWS):
+    """``tree`` in every lane of a ``count`` batch, strongly typed (as sampled draws are)."""
+    return jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.asarray(x).dtype), (count, *jnp.shape(x))), tree)
+
+
 def test_ideal_plant_is_stable_with_one_period_window(paper):
     model, nominal = paper
-    spectrum, status = _spectrum_and_status(model, nominal, Realism(), duration=1.0)
-    assert int(spectrum.window) == 1
-    assert float(spectrum.growth_rate) < 0 and float(spectrum.radius) < 1
+    realism = Realism()
+    settings = SimSettings(duration=1.0, record=False, realism=realism)
+    gains = rise_jax.default_gains("rise", model, nominal)
+    scenario = paper_scenario(2, model.n_joints)
+    # The spectrum as check-gains computes it (rise_jax.cli.check_gains.sampled_loop_growth,
+    # run by tests/test_theory.py on 16 draws: one window at t = 0 there, the ideal profile),
+    # vmapped over the draws with each draw's noise key and profile numbers; every lane here
+    # flies the nominal plant, so the suite compiles that program once for both files.
+    spectrum = make_loop_spectrum(model, "rise", settings)
+
+    def one(params, nominal, gains, scenario, key):
+        vehicle = realism_for_key(settings.realism, model, params.base_mass.dtype, key)
+        return spectrum(params, nominal, gains, scenario, key, realism_params=vehicle)
+
+    axes = (0, None, None, Scenario(reference=None, disturbance=0), 0)
+    lanes = scenario._replace(disturbance=_lanes(scenario.disturbance))
+    keys = jnp.zeros((CHECK_GAINS_DRAWS, 2), jnp.uint32)  # the ideal profile has no noise to draw
+    batch = jax.jit(jax.vmap(one, in_axes=axes))(_lanes(nominal), nominal, gains, lanes, keys)
+    result = jax.tree.map(lambda x: x[0], batch)
+    # The rollout as the lag tests run theirs (its program is shared with other tests too).
+    run = jax.jit(make_rollout(model, "rise", settings))
+    status = int(run(nominal, nominal, gains, scenario, jax.random.key(0), realism_params=realism.default_params(model))
+                 .metrics.status)  # fmt: skip
+    assert int(result.window) == 1
+    assert float(result.growth_rate) < 0 and float(result.radius) < 1
     assert status == OK
     # e2(0) carries itself: its structural eigenvalue 1 is left out, so no |lambda| is 1 to rounding.
-    assert float(jnp.max(jnp.abs(spectrum.eigenvalues))) < 1 - 1e-7
+    assert float(jnp.max(jnp.abs(result.eigenvalues))) < 1 - 1e-7
 
 
 @pytest.mark.parametrize(

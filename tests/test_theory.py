@@ -129,7 +129,8 @@ def _cli(argv):
 def test_cli_writes_check_json_and_plot(tmp_path, capsys):
     out = tmp_path / "check"
     # 16 draws, 0.04 s: the programs of the test below (the rate and loop checks are vmapped over
-    # draws); the rate check's is also test_tuned_gains' (16 draws, Table I's controller settings)
+    # draws); the rate check's is also test_tuned_gains' and test_control_rate's (16 draws, Table I's
+    # controller settings), the loop check's (one window at t = 0) test_sampled_loop's ideal plant's
     code = _cli(["--scenario", "2", "--duration", "0.04", "--time-step", "0.01", "--draws", "16", "--out", str(out)])
     assert code == 0
     doc = json.loads((out / "check.json").read_text())

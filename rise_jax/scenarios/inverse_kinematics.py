@@ -34,10 +34,12 @@ the solve has not converged there).
 order. Along a solution e(theta(t), t) = 0. If theta(t + s) = sum_{j<k} theta^(j) s^j / j!
 + theta^(k) s^k / k! + O(s^(k+1)), the k-th s-derivative of e at s = 0 is g_k - J theta^(k),
 where g_k is that derivative of e along the known part alone (k nested ``jax.jvp`` in the
-scalar s; the base moves with p_d and yaw_d), so theta^(k) = J^+ g_k. k = 1 is
-theta' = J^+ (p_ee' - d tool/dt at fixed theta). The pseudo-inverse is J^+ = (J^T J)^-1 J^T
-for n <= 3 (J^-1 for n = 3; for n < 3 exact when the tool path is reachable, which the
-tolerance enforces) and J^T (J J^T)^-1 for n > 3 (the minimum-norm choice at every order).
+scalar s; the base moves with p_d and yaw_d, and every reference enters as its degree-r
+Taylor polynomial at the grid time, whose derivatives up to order r are its own), so
+theta^(k) = J^+ g_k. k = 1 is theta' = J^+ (p_ee' - d tool/dt at fixed theta). The
+pseudo-inverse is J^+ = (J^T J)^-1 J^T for n <= 3 (J^-1 for n = 3; for n < 3 exact when
+the tool path is reachable, which the tolerance enforces) and J^T (J J^T)^-1 for n > 3
+(the minimum-norm choice at every order).
 No finite differences. For n > 3 the grid solutions come from the warm-started solve, which
 picks its own point of the solution set; the derivatives are those of the minimum-norm path
 through each grid solution, so the joint reference between grid times is only as exact as
@@ -155,29 +157,36 @@ def _pseudo_inverse_apply(J, v):
     return J.T @ jnp.linalg.solve(J @ J.T, v)
 
 
-def _make_problem(model, nominal, tool_reference, reference):
-    """(residual, jacobian, derivatives) functions of (theta, t) for one IK problem."""
+def _make_problem(model, nominal):
+    """(residual, jacobian, derivatives) functions for one IK problem at one grid time.
 
-    def tool(theta, t):
-        ref = reference(t)
+    The references enter as their Taylor coefficients at that time, ``ref_d`` (r + 1, C)
+    and ``tool_d`` (r + 1, 3) (value, first, ..., r-th time derivative): the k-th
+    s-derivative of e at s = 0 only reads orders up to k, so the polynomial gives the same
+    derivatives as the reference itself, and one compiled solve serves every kind of
+    reference (sinusoids, splines, their sums, a batch of either).
+    """
+
+    def tool(theta, ref):
         return hover_tool_position(model, nominal, theta, ref[:3], ref[3])
 
-    def residual(theta, t):
-        return tool_reference(t)[:3] - tool(theta, t)
+    def residual(theta, ref, tool_ref):
+        return tool_ref[:3] - tool(theta, ref)
 
-    def jacobian(theta, t):
-        return jax.jacfwd(tool)(theta, t)
+    def jacobian(theta, ref):
+        return jax.jacfwd(tool)(theta, ref)
 
-    def derivatives(theta, t):
-        """[theta', ..., theta^(r)] of the solution through (theta, t), order by order."""
-        J = jacobian(theta, t)
+    def derivatives(theta, ref_d, tool_d):
+        """[theta', ..., theta^(r)] of the solution through theta, order by order."""
+        J = jacobian(theta, ref_d[0])
+        ref_terms, tool_terms = tuple(ref_d), tuple(tool_d)
         out = []
         for k in range(1, HERMITE_ORDER + 1):
             # Along theta(t + s) = sum_{j < k} theta^(j) s^j / j! + O(s^k), the k-th
             # s-derivative of e is g_k - J theta^(k), g_k from the known orders alone.
             known = (theta, *out)
-            curve = lambda s, known=known: residual(_taylor(known, s), t + s)  # noqa: E731
-            out.append(_pseudo_inverse_apply(J, _nth_derivative(curve, k)(jnp.zeros_like(t))))
+            curve = lambda s, known=known: residual(_taylor(known, s), _taylor(ref_terms, s), _taylor(tool_terms, s))  # noqa: E731
+            out.append(_pseudo_inverse_apply(J, _nth_derivative(curve, k)(jnp.zeros((), theta.dtype))))
         return out
 
     return residual, jacobian, derivatives
@@ -232,16 +241,16 @@ def solve_ik(
     if times.ndim != 1 or times.size < 2 or np.any(np.diff(times) <= 0):
         raise ValueError("the IK times must be a 1-D strictly increasing array of at least 2 times")
     nominal = nominal.astype(jnp.float64)
-    padded = _padded_times(times)
+    padded = jnp.asarray(_padded_times(times))
     derivs, residual = jax.device_get(
         _solve(
             model,
             iterations,
             first_iterations,
             nominal,
-            tool_reference,
-            reference,
-            jnp.asarray(padded),
+            _derivatives_at(HERMITE_ORDER, tool_reference, padded),
+            _derivatives_at(HERMITE_ORDER, reference, padded),
+            padded,
             jnp.asarray(theta0),
             jnp.asarray(damping, jnp.float64),
             jnp.asarray(max_step, jnp.float64),
@@ -306,15 +315,16 @@ def solve_ik_batch(
     """
     theta0 = _start_angles(model, theta0)
     times = np.asarray(times, np.float64)
+    padded = jnp.asarray(_padded_times(times))
     derivs, residual = jax.device_get(
         _solve_batch(
             model,
             iterations,
             first_iterations,
             nominal.astype(jnp.float64),
-            tool_references,
-            references,
-            jnp.asarray(_padded_times(times)),
+            _derivatives_batch(HERMITE_ORDER, tool_references, padded),
+            _derivatives_batch(HERMITE_ORDER, references, padded),
+            padded,
             jnp.asarray(theta0),
             jnp.asarray(damping, jnp.float64),
             jnp.asarray(max_step, jnp.float64),
@@ -324,56 +334,55 @@ def solve_ik_batch(
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2))
-def _solve_batch(model, iterations, first_iterations, nominal, tool_references, references, times, theta0, damping, max_step):
-    def one(tool_reference, reference):
-        return _solve_one(model, iterations, first_iterations, nominal, tool_reference, reference, times, theta0,
-                          damping, max_step)  # fmt: skip
+def _solve_batch(model, iterations, first_iterations, nominal, tool_derivs, derivs, times, theta0, damping, max_step):
+    def one(tool_d, ref_d):
+        return _solve_one(model, iterations, first_iterations, nominal, tool_d, ref_d, times, theta0, damping, max_step)
 
-    return jax.vmap(one)(tool_references, references)
+    return jax.vmap(one)(tool_derivs, derivs)
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2))
-def _solve(model, iterations, first_iterations, nominal, tool_reference, reference, times, theta0, damping, max_step):
+def _solve(model, iterations, first_iterations, nominal, tool_derivs, derivs, times, theta0, damping, max_step):
     """(derivatives (r + 1, N, n), residual (N,)): one jitted program per model, iteration
-    counts and input structure; the references are arguments, so new data reuses it."""
-    return _solve_one(model, iterations, first_iterations, nominal, tool_reference, reference, times, theta0,
-                      damping, max_step)  # fmt: skip
+    counts and grid length; the references come as their derivatives on the grid
+    (``tool_derivs`` (r + 1, N, 3), ``derivs`` (r + 1, N, C)), so any reference reuses it."""
+    return _solve_one(model, iterations, first_iterations, nominal, tool_derivs, derivs, times, theta0, damping, max_step)
 
 
-def _solve_one(model, iterations, first_iterations, nominal, tool_reference, reference, times, theta0, damping, max_step):
-    residual_, jacobian_, derivatives_ = _make_problem(model, nominal, tool_reference, reference)
+def _solve_one(model, iterations, first_iterations, nominal, tool_derivs, derivs, times, theta0, damping, max_step):
+    residual_, jacobian_, derivatives_ = _make_problem(model, nominal)
 
-    def step(_, theta_t):
-        theta, t = theta_t
-        e = residual_(theta, t)
-        J = jacobian_(theta, t)
-        dtheta = J.T @ jnp.linalg.solve(J @ J.T + damping**2 * jnp.eye(3, dtype=J.dtype), e)
-        norm = jnp.linalg.norm(dtheta)
-        dtheta = dtheta * jnp.minimum(1.0, max_step / jnp.maximum(norm, 1e-300))
-        return theta + dtheta, t
+    def converge(theta, ref, tool_ref, count):
+        def step(_, theta):
+            e = residual_(theta, ref, tool_ref)
+            J = jacobian_(theta, ref)
+            dtheta = J.T @ jnp.linalg.solve(J @ J.T + damping**2 * jnp.eye(3, dtype=J.dtype), e)
+            norm = jnp.linalg.norm(dtheta)
+            return theta + dtheta * jnp.minimum(1.0, max_step / jnp.maximum(norm, 1e-300))
 
-    def converge(theta, t, count):
-        return jax.lax.fori_loop(0, count, step, (theta, t))[0]
+        return jax.lax.fori_loop(0, count, step, theta)
 
-    def at(theta, t):
-        d = derivatives_(theta, t)
-        return jnp.stack([theta] + d), jnp.linalg.norm(residual_(theta, t))
+    def at(theta, ref_d, tool_d):
+        d = derivatives_(theta, ref_d, tool_d)
+        return jnp.stack([theta] + d), jnp.linalg.norm(residual_(theta, ref_d[0], tool_d[0]))
 
     # The first time from theta0 (steps only), then every time, the first included,
     # in one scan: one compiled copy of the derivatives.
-    first = converge(theta0, times[0], first_iterations)
+    first = converge(theta0, derivs[0, 0], tool_derivs[0, 0], first_iterations)
     start = jnp.concatenate([first[None], jnp.zeros((HERMITE_ORDER, first.shape[0]), first.dtype)])
 
-    def body(carry, t):
+    def body(carry, row):
         d_prev, t_prev = carry
+        t, ref_d, tool_d = row
         h = t - t_prev
         guess = sum(d_prev[j] * h**j / math.factorial(j) for j in range(HERMITE_ORDER + 1))
         guess = jnp.where(jnp.all(jnp.isfinite(guess)), guess, d_prev[0])
-        d, r = at(converge(guess, t, iterations), t)
+        d, r = at(converge(guess, ref_d[0], tool_d[0], iterations), ref_d, tool_d)
         return (d, t), (d, r)
 
-    _, (derivs, residuals) = jax.lax.scan(body, (start, times[0]), times)
-    return jnp.swapaxes(derivs, 0, 1), residuals
+    rows = (times, jnp.swapaxes(derivs, 0, 1), jnp.swapaxes(tool_derivs, 0, 1))
+    _, (out, residuals) = jax.lax.scan(body, (start, times[0]), rows)
+    return jnp.swapaxes(out, 0, 1), residuals
 
 
 def _hermite_inverse(r: int) -> np.ndarray:
@@ -398,7 +407,14 @@ def _hermite_coefficients(times, derivs) -> np.ndarray:
 
 @partial(jax.jit, static_argnums=0)
 def _derivatives_at(order, reference, times):
+    """(order + 1, N, C): a reference's value and time derivatives at the times."""
     return jax.vmap(lambda t: jnp.stack(reference.derivatives(t, order)), out_axes=1)(times)
+
+
+@partial(jax.jit, static_argnums=0)
+def _derivatives_batch(order, references, times):
+    """(D, order + 1, N, C): :func:`_derivatives_at` of each of a batch of references (leading axis D)."""
+    return jax.vmap(lambda reference: _derivatives_at(order, reference, times))(references)
 
 
 def _reference_derivatives(reference, times, order):

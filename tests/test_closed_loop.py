@@ -16,13 +16,41 @@ from rise_jax.batch.uncertainty import scale_params
 from rollout_helpers import recorded_errors, rms, row_stepper
 
 
-def _stack(trees):
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
-
-
 @pytest.fixture(scope="module")
 def paper():
     return rise_jax.paper_model()
+
+
+@pytest.fixture(scope="module")
+def full_run(paper):
+    """``full_run(controller, scale, gains, scenario)``: the 15-s recorded rollout (default
+    settings) of the paper's plant with masses and inertias ``scale`` x nominal, jitted once
+    per controller and shared by the module's full-length tests.
+
+    It is the program experiments/paper_figures.py compiles for the paper's figures (same
+    settings, same argument types), so test_paper_figures.py finds it in the persistent
+    compilation cache; the tests here read its metrics, a scenario per call.
+    """
+    model, nominal = paper
+    # Strongly typed float64 arrays (paper_model()'s are weakly typed), as paper_figures
+    # passes them: a weak type is another program.
+    nominal = nominal.astype("float64")
+    compiled = {}
+
+    def run(controller, scale, gains, scenario):
+        if controller not in compiled:
+            compiled[controller] = jax.jit(make_rollout(model, controller, SimSettings()))
+        true = nominal if scale == 1.0 else scale_params(nominal, scale)
+        return compiled[controller](true, nominal, gains, scenario)
+
+    return run
+
+
+@pytest.fixture(scope="module")
+def short_run(paper):
+    """The jitted 50-ms recorded RISE rollout (dt = 1 ms), shared by the tests that use it."""
+    model, _ = paper
+    return jax.jit(make_rollout(model, "rise", SimSettings(duration=0.05, dt=1e-3)))
 
 
 def test_attitude_map_inverts_the_virtual_input():
@@ -41,24 +69,28 @@ def test_initial_state_puts_the_true_com_on_the_reference(paper):
     model, nominal = paper
     true = scale_params(nominal, 1.3)
     scenario = paper_scenario(2)
-    q, qd = initial_state(model, true, scenario)
-    com = rise_jax.system_com(model, true, q)
-    ref, ref_dot = scenario.reference.derivatives(0.0, order=1)
+
+    # One jitted program: run op by op, these few lines compile ~190 small programs (8 s).
+    @jax.jit
+    def start(true, scenario):
+        q, qd = initial_state(model, true, scenario)
+        com = rise_jax.system_com(model, true, q)
+        _, com_dot = jax.jvp(lambda x: rise_jax.system_com(model, true, x), (q,), (qd,))
+        return q, com, com_dot, scenario.reference.derivatives(0.0, order=1)
+
+    q, com, com_dot, (ref, ref_dot) = start(true, scenario)
     np.testing.assert_allclose(com, ref[:3], atol=1e-12)
-    _, com_dot = jax.jvp(lambda x: rise_jax.system_com(model, true, x), (q,), (qd,))
     np.testing.assert_allclose(com_dot, ref_dot[:3], atol=1e-12)
     np.testing.assert_allclose(q[6:], ref[4:], atol=1e-12)
 
 
-def test_nominal_rise_tracks_both_scenarios_below_1mm(paper):
+def test_nominal_rise_tracks_both_scenarios_below_1mm(full_run):
     """No uncertainty, no disturbance: final-5-s RMS CoM error < 1 mm on every axis."""
-    model, nominal = paper
-    run = jax.jit(jax.vmap(make_rollout(model, "rise", SimSettings(record=False)), in_axes=(None, None, None, 0)))
-    scenarios = _stack([paper_scenario(1, disturbance=False), paper_scenario(2, disturbance=False)])
-    metrics = run(nominal, nominal, default_gains("rise"), scenarios).metrics
-    assert np.all(np.asarray(metrics.status) == OK)
-    final = np.asarray(metrics.final_rms_position_error)
-    assert np.all(final < 1e-3), final
+    for number in (1, 2):
+        metrics = full_run("rise", 1.0, default_gains("rise"), paper_scenario(number, disturbance=False)).metrics
+        assert int(metrics.status) == OK, number
+        final = np.asarray(metrics.final_rms_position_error)
+        assert np.all(final < 1e-3), (number, final)
 
 
 def _first_window_rms(traj, window=5.0):
@@ -72,29 +104,26 @@ def _first_window_rms(traj, window=5.0):
 
 
 @pytest.mark.parametrize("controller", ["rise", "dob", "asmc"])
-def test_paper_uncertainty_and_disturbance_every_rollout_ok(paper, controller):
+def test_paper_uncertainty_and_disturbance_every_rollout_ok(full_run, controller):
     """30 % uncertainty + disturbance, shipped gains: status ok and T > 0 in both scenarios."""
-    model, nominal = paper
-    run = jax.jit(jax.vmap(make_rollout(model, controller, SimSettings(record=False)), in_axes=(None, None, None, 0)))
-    scenarios = _stack([paper_scenario(1), paper_scenario(2)])
-    metrics = run(scale_params(nominal, 1.3), nominal, default_gains(controller), scenarios).metrics
-    assert np.all(np.asarray(metrics.status) == OK)
-    assert np.all(np.asarray(metrics.min_thrust) > 0)
-    assert np.all(np.isfinite(np.asarray(metrics.final_rms_position_error)))
+    for number in (1, 2):
+        metrics = full_run(controller, 1.3, default_gains(controller), paper_scenario(number)).metrics
+        assert int(metrics.status) == OK, number
+        assert float(metrics.min_thrust) > 0, number
+        assert np.all(np.isfinite(np.asarray(metrics.final_rms_position_error))), number
 
 
-def test_rise_converges_on_z_attitude_and_joints(paper):
+def test_rise_converges_on_z_attitude_and_joints(paper, full_run):
     """With the hand-tuned RISE gains (README: Table I does not converge on the joints).
 
     "Converges": the final-5-s RMS is below half the first-5-s RMS, or -- on channels whose
     error never grew (yaw starts on its reference) -- below the 30 urad chattering floor
     that the exact sign leaves.
     """
-    model, nominal = paper
+    model, _ = paper
     path = resources.files("rise_jax.data") / "gains" / "rise_hand_tuned.json"
     _, gains = load_gains(path, model.n_joints, controller="rise")
-    run = jax.jit(make_rollout(model, "rise", SimSettings()))
-    result = run(scale_params(nominal, 1.3), nominal, gains, paper_scenario(2))
+    result = full_run("rise", 1.3, gains, paper_scenario(2))
     m = result.metrics
     assert int(m.status) == OK
     first_z, first_att, first_joint = _first_window_rms(result.trajectory)
@@ -106,7 +135,7 @@ def test_rise_converges_on_z_attitude_and_joints(paper):
     assert final_att[1] < 0.1 * first_att[1] and final_joint[0] < 0.1 * first_joint[0]
 
 
-def test_divergent_rollout_reports_status_and_step(paper):
+def test_divergent_rollout_reports_status_and_step(paper, short_run):
     """A reference that falls faster than gravity asks for T <= 0 (Assumption 2) mid-run.
 
     z_d = 0.05 sin(20 t): z_d'' = -20 sin(20 t) m/s^2 passes -g at t* = asin(g / 20) / 20 =
@@ -119,8 +148,8 @@ def test_divergent_rollout_reports_status_and_step(paper):
     amplitude, omega, dt = 0.05, 20.0, 1e-3
     wild = sinusoids([[], [], [(amplitude, omega, 0.0)], []] + [[]] * model.n_joints)
     scenario = paper_scenario(2, disturbance=False)._replace(reference=wild)
-    settings = SimSettings(duration=0.05, dt=dt)
-    result = jax.jit(make_rollout(model, "rise", settings))(nominal, nominal, default_gains("rise"), scenario)
+    settings = SimSettings(duration=0.05, dt=dt)  # short_run's
+    result = short_run(nominal, nominal, default_gains("rise"), scenario)
     m, traj = result.metrics, result.trajectory
     assert STATUS_NAMES[int(m.status)] == "nonpositive-thrust"
     step = int(m.failure_step)
@@ -141,7 +170,7 @@ def test_divergent_rollout_reports_status_and_step(paper):
     assert np.all(np.isfinite(np.asarray(m.rms_position_error)))
 
 
-def test_control_period_zero_order_hold(paper):
+def test_control_period_zero_order_hold(paper, short_run):
     """control_every = 5: one control step per 5 ms, its input held over 5 RK4 steps of 1 ms.
 
     Checked against independent references: every recorded row maps to the next one by 5
@@ -172,8 +201,7 @@ def test_control_period_zero_order_hold(paper):
         u, state, _ = ctrl_step(gains, nominal, state, traj.t[k], traj.q[k], traj.qd[k], scen.reference)
         np.testing.assert_allclose(u, traj.u[k], rtol=1e-12, atol=1e-12, err_msg=f"step {k}")
 
-    fast = jax.jit(make_rollout(model, "rise", SimSettings(duration=duration, dt=dt)))
-    traj1 = fast(true, nominal, gains, scen).trajectory
+    traj1 = short_run(true, nominal, gains, scen).trajectory  # the 1 ms loop over the same 50 ms
     np.testing.assert_allclose(traj1.t[::every], traj.t, atol=1e-15)
     gap = np.abs(np.asarray(traj1.q[::every]) - np.asarray(traj.q))
     assert 1e-9 < np.max(gap) < 1e-3, np.max(gap)

@@ -129,15 +129,39 @@ def test_instantaneous_rotors_equal_the_ideal_actuator_in_closed_loop(paper):
     assert float(jnp.max(jnp.abs(slow.trajectory.q - ideal.trajectory.q))) > 1e-4
 
 
-@pytest.mark.parametrize("name", PROFILES)
-def test_shipped_profiles_load_and_fly_a_short_rollout(paper, name):
+@pytest.fixture(scope="module")
+def short_flight(paper):
+    """``short_flight(name) -> (profile, run)``: a shipped profile, loaded once, and its jitted
+    0.3-s recorded RISE rollout; ``run(nominal, realism_params)`` flies the paper's plant on
+    scenario 2 with the noise key 0 and the profile's numbers passed as arguments (traced,
+    as a Monte Carlo draw's are). Shared by the profile test and the traced-actuator test,
+    so the lab profile's rollout compiles once for both."""
     model, nominal = paper
-    realism = load_realism(name)
+    flights = {}
+
+    def get(name):
+        if name not in flights:
+            realism = load_realism(name)
+            rollout = jax.jit(make_rollout(model, "rise", SimSettings(duration=0.3, realism=realism, record=True)))
+            args = (nominal, rise_jax.default_gains("rise", model, nominal), paper_scenario(2, model.n_joints))
+
+            def run(true, realism_params, rollout=rollout, args=args):
+                nom, gains, scenario = args
+                return rollout(true, nom, gains, scenario, key=jax.random.key(0), realism_params=realism_params)
+
+            run.rollout = rollout
+            flights[name] = realism, run
+        return flights[name]
+
+    return get
+
+
+@pytest.mark.parametrize("name", PROFILES)
+def test_shipped_profiles_load_and_fly_a_short_rollout(paper, short_flight, name):
+    model, nominal = paper
+    realism, run = short_flight(name)
     assert realism.name == name
-    settings = SimSettings(duration=0.3, realism=realism, record=True)
-    run = jax.jit(make_rollout(model, "rise", settings))
-    result = run(nominal, nominal, rise_jax.default_gains("rise", model, nominal), paper_scenario(2, model.n_joints),
-                 key=jax.random.key(0))  # fmt: skip
+    result = run(nominal, realism.default_params(model))
     assert int(result.metrics.status) == 0
     rotors = realism.rotor_set(model)
     assert result.trajectory.rotor_thrust.shape[-1] == (0 if rotors is None else rotors.count)
@@ -149,7 +173,8 @@ def test_profile_numbers_are_drawn_per_draw_within_their_ranges(paper):
     model, nominal = paper
     lab = load_realism("lab")
     base = lab.default_params(model)
-    draws = jax.vmap(lambda k: sample_realism(lab, base, k))(jax.random.split(jax.random.key(1), 400))
+    # Jitted: one program instead of the vmapped draw's primitives compiled one by one.
+    draws = jax.jit(jax.vmap(lambda k: sample_realism(lab, base, k)))(jax.random.split(jax.random.key(1), 400))
     up = np.asarray(draws.actuator.rotor_time_constant_up) / np.asarray(base.actuator.rotor_time_constant_up)
     assert 0.8 <= up.min() < 0.85 and 1.15 < up.max() <= 1.2
     noise = np.asarray(draws.sensor.position.noise) / float(base.sensor.position.noise)
@@ -189,16 +214,18 @@ def test_unknown_profile_name_says_what_exists():
         load_realism("lab2")
 
 
-def test_actuator_params_are_traced_not_static(paper):
-    """Per-draw motor constants do not recompile: one program, two values, two answers."""
+def test_actuator_params_are_traced_not_static(paper, short_flight):
+    """Per-draw motor constants do not recompile: one program, two values, two answers.
+
+    The lab profile's rollout of the profile test above (the same compiled program): its
+    sensor noise is drawn from the same key in both runs, so the answers differ by the
+    motor constants alone."""
     model, nominal = paper
-    lab = replace(load_realism("lab"), sensor=None, estimator=None)  # actuator only: a key-free rollout
-    run = jax.jit(make_rollout(model, "rise", SimSettings(duration=0.3, realism=lab, record=False)))
+    lab, run = short_flight("lab")
     base = lab.default_params(model)
     slow = base._replace(actuator=ActuatorParams(base.actuator.rotor_time_constant_up * 2,
                                                  base.actuator.rotor_time_constant_down * 2,
                                                  base.actuator.joint_time_constant))  # fmt: skip
-    args = (nominal, nominal, rise_jax.default_gains("rise", model, nominal), paper_scenario(2, model.n_joints))
-    a = run(*args, realism_params=base).metrics.tracking_cost
-    b = run(*args, realism_params=slow).metrics.tracking_cost
-    assert run._cache_size() == 1 and float(a) != float(b)
+    a = run(nominal, base).metrics.tracking_cost
+    b = run(nominal, slow).metrics.tracking_cost
+    assert run.rollout._cache_size() == 1 and float(a) != float(b)

@@ -234,10 +234,9 @@ def test_measurement_noise_uses_each_draws_own_key(problem, runner):
     permuted = jax.tree.map(np.asarray, noisy(draws._replace(noise_key=draws.noise_key[order]), nominal, gains,
                                               scenario.reference))  # fmt: skip
     _assert_trees_equal(permuted, _row(metrics, order))
-    # Without noise the same four plants give four identical results.
-    quiet = jax.tree.map(
-        np.asarray, make_batch_rollout(model, "rise", settings)(draws, nominal, gains, scenario.reference)
-    )
+    # Without noise the same four plants give four identical results (the module's runner:
+    # these settings without the noise, compiled for 4 draws).
+    quiet = jax.tree.map(np.asarray, runner(draws, nominal, gains, scenario.reference))
     assert np.unique(quiet.rms_attitude_error[:, 0]).size == 1
 
 

@@ -92,14 +92,20 @@ def tight(tmp_path_factory):
     return model, nominal, scenario, out
 
 
-def test_saturated_plant_integrates_the_clipped_input(tight):
-    model, nominal, scenario, out = tight
+@pytest.fixture(scope="module")
+def stepper(tight):
+    """The independent RK4 reference of one plant step from a recorded row (jitted once for both tests)."""
+    model, nominal, scenario, _ = tight
+    return row_stepper(model, nominal, scenario.disturbance, SETTINGS.dt, 1)
+
+
+def test_saturated_plant_integrates_the_clipped_input(tight, stepper):
+    model, _, _, out = tight
     m, traj = out[True]
     assert int(m.status) == OK
     lower, upper = model.input_lower, model.input_upper
     clipped = np.clip(traj.u, lower, upper)  # the recorded row, clipped as the plant sees it
     assert np.all(m.saturation_time[[0, 1, 2]] > 0)  # thrust and body torques are limited
-    stepper = row_stepper(model, nominal, scenario.disturbance, SETTINGS.dt, 1)
     rows = lambda u: (traj.q[:-1], traj.qd[:-1], u[:-1], traj.t[:-1])  # noqa: E731
     q_next, _ = stepper(*rows(clipped))
     np.testing.assert_allclose(q_next, traj.q[1:], rtol=1e-12, atol=1e-12)
@@ -109,12 +115,11 @@ def test_saturated_plant_integrates_the_clipped_input(tight):
     assert np.all(clipped[:, 0] <= 0.9 * HOVER) and traj.com[-1, 2] - traj.com_desired[-1, 2] < -1e-4
 
 
-def test_unsaturated_plant_integrates_the_command(tight):
-    model, nominal, scenario, out = tight
+def test_unsaturated_plant_integrates_the_command(tight, stepper):
+    model, _, _, out = tight
     m, traj = out[False]
     outside = (traj.u < model.input_lower) | (traj.u > model.input_upper)
     assert outside.any()
-    stepper = row_stepper(model, nominal, scenario.disturbance, SETTINGS.dt, 1)
     q_next, _ = stepper(traj.q[:-1], traj.qd[:-1], traj.u[:-1], traj.t[:-1])
     np.testing.assert_allclose(q_next, traj.q[1:], rtol=1e-12, atol=1e-12)
     assert not np.allclose(out[True].trajectory.q, traj.q, rtol=0, atol=1e-6)

@@ -40,7 +40,8 @@ def evaluate(gains_arg: str, realism: str, draws: int, seed: int, filter_control
         gains, control = default_gains("rise"), filter_control
     else:
         gains, control = load_gains(gains_arg, model.n_joints, "rise", warn=False)[1], load_gains_control(gains_arg)
-    settings = SimSettings(saturate=True, record=False, realism=load_realism(realism), control=ControlSettings(**control))
+    settings = SimSettings(saturate=True, record=False, realism=load_realism(realism),
+                           control=ControlSettings(**control))  # fmt: skip
     problem = Problem(model, nominal, paper_scenario(2), "rise", gains, settings, family=default_family(model.n_joints))
     tuner = Tuner(problem, TuneConfig(draws=1, heldout_draws=draws, seed=seed), GainParametrization("rise", gains))
     report = tuner.evaluate_heldout(gains)

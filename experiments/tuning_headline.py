@@ -151,20 +151,9 @@ def family_report(gains_path: str, draws: int, done: Path) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from rise_jax.controllers.gains import load_gains
-    from rise_jax.loop.rollout import SimSettings
-    from rise_jax.robot.model import paper_model
-    from rise_jax.scenarios.references import paper_scenario
-    from rise_jax.scenarios.scenario_family import default_family
-    from tuning.optimize import Problem, TuneConfig, Tuner
-    from tuning.parametrize import GainParametrization
+    from experiments.family_under_profile import evaluate  # jax and the project load only when a step runs
 
-    model, nominal = paper_model()
-    gains = load_gains(gains_path, model.n_joints, "rise", warn=False)[1]
-    problem = Problem(model, nominal, paper_scenario(2), "rise", gains, SimSettings(saturate=True, record=False),
-                      family=default_family(model.n_joints))  # fmt: skip
-    tuner = Tuner(problem, TuneConfig(draws=1, heldout_draws=draws, seed=7), GainParametrization("rise", gains))
-    report = tuner.evaluate_heldout(gains)
+    report = evaluate(gains_path, "ideal", draws, seed=7, filter_control={})
     done.parent.mkdir(parents=True, exist_ok=True)
     done.write_text(json.dumps(report, indent=2) + "\n")
     return report

@@ -23,20 +23,18 @@ def rk4_hold(model, params, disturbance, q, qd, u, t, dt, substeps):
 
     # The textbook stages k1 = f(x, ti), k2 = f(x + dt/2 k1, ti + dt/2),
     # k3 = f(x + dt/2 k2, ti + dt/2), k4 = f(x + dt k3, ti + dt): stage i at
-    # x + step[i] k_{i-1} and ti + offset[i]. They are an inner scan, so the dynamics appear
-    # once in the compiled program; four inlined copies take XLA 2-3 x as long to compile.
-    step = jnp.array([0.0, 0.5 * dt, 0.5 * dt, dt])
-    offset = jnp.array([0.0, 0.5 * dt, 0.5 * dt, dt])
+    # x + h[i] k_{i-1} and ti + h[i]. They are an inner scan, so the dynamics appear once in
+    # the compiled program; four inlined copies take XLA 2-3 x as long to compile.
+    stage_steps = jnp.array([0.0, 0.5 * dt, 0.5 * dt, dt])
 
     def substep(i, x):
         ti = t + i * dt
 
-        def stage(k, coeff):
-            h, tau = coeff
-            k = f(x + h * k, ti + tau)
+        def stage(k, h):
+            k = f(x + h * k, ti + h)
             return k, k
 
-        _, (k1, k2, k3, k4) = jax.lax.scan(stage, jnp.zeros_like(x), (step, offset))
+        _, (k1, k2, k3, k4) = jax.lax.scan(stage, jnp.zeros_like(x), stage_steps)
         return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
     x = jax.lax.fori_loop(0, substeps, substep, jnp.concatenate([q, qd]))

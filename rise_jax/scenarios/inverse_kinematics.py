@@ -185,7 +185,10 @@ def _make_problem(model, nominal):
             # Along theta(t + s) = sum_{j < k} theta^(j) s^j / j! + O(s^k), the k-th
             # s-derivative of e is g_k - J theta^(k), g_k from the known orders alone.
             known = (theta, *out)
-            curve = lambda s, known=known: residual(_taylor(known, s), _taylor(ref_terms, s), _taylor(tool_terms, s))  # noqa: E731
+
+            def curve(s, known=known):
+                return residual(_taylor(known, s), _taylor(ref_terms, s), _taylor(tool_terms, s))
+
             out.append(_pseudo_inverse_apply(J, _nth_derivative(curve, k)(jnp.zeros((), theta.dtype))))
         return out
 
@@ -346,7 +349,8 @@ def _solve(model, iterations, first_iterations, nominal, tool_derivs, derivs, ti
     """(derivatives (r + 1, N, n), residual (N,)): one jitted program per model, iteration
     counts and grid length; the references come as their derivatives on the grid
     (``tool_derivs`` (r + 1, N, 3), ``derivs`` (r + 1, N, C)), so any reference reuses it."""
-    return _solve_one(model, iterations, first_iterations, nominal, tool_derivs, derivs, times, theta0, damping, max_step)
+    return _solve_one(model, iterations, first_iterations, nominal, tool_derivs, derivs, times, theta0, damping,
+                      max_step)  # fmt: skip
 
 
 def _solve_one(model, iterations, first_iterations, nominal, tool_derivs, derivs, times, theta0, damping, max_step):

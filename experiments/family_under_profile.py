@@ -33,6 +33,16 @@ from tuning.parametrize import GainParametrization
 TABLE_I = "table1"
 
 
+def profile_tuner(model, nominal, gains, control: dict, realism: str, draws: int, seed: int, family=None) -> Tuner:
+    """A tuner that only evaluates: RISE ``gains`` on scenario 2 (or ``family``) under the
+    profile ``realism``, 15 s, limits on, with the command filter ``control``, ``draws``
+    rollouts per batch of the streams of ``seed``."""
+    settings = SimSettings(saturate=True, record=False, realism=load_realism(realism),
+                           control=ControlSettings(**control))  # fmt: skip
+    problem = Problem(model, nominal, paper_scenario(2), "rise", gains, settings, family=family)
+    return Tuner(problem, TuneConfig(draws=1, heldout_draws=draws, seed=seed), GainParametrization("rise", gains))
+
+
 def evaluate(gains_arg: str, realism: str, draws: int, seed: int, filter_control: dict) -> dict:
     """The held-out report of one gain set (a file, or ``table1``) on ``draws`` family trajectories."""
     model, nominal = paper_model()
@@ -40,10 +50,7 @@ def evaluate(gains_arg: str, realism: str, draws: int, seed: int, filter_control
         gains, control = default_gains("rise"), filter_control
     else:
         gains, control = load_gains(gains_arg, model.n_joints, "rise", warn=False)[1], load_gains_control(gains_arg)
-    settings = SimSettings(saturate=True, record=False, realism=load_realism(realism),
-                           control=ControlSettings(**control))  # fmt: skip
-    problem = Problem(model, nominal, paper_scenario(2), "rise", gains, settings, family=default_family(model.n_joints))
-    tuner = Tuner(problem, TuneConfig(draws=1, heldout_draws=draws, seed=seed), GainParametrization("rise", gains))
+    tuner = profile_tuner(model, nominal, gains, control, realism, draws, seed, family=default_family(model.n_joints))
     report = tuner.evaluate_heldout(gains)
     report["control"] = control
     return report

@@ -26,15 +26,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rise_jax.controllers import ControlSettings
+from experiments.family_under_profile import profile_tuner
 from rise_jax.controllers.gains import load_gains, load_gains_control, save_gains
-from rise_jax.loop.realism import load_realism
-from rise_jax.loop.rollout import SimSettings
 from rise_jax.robot.model import paper_model
-from rise_jax.scenarios.references import paper_scenario
-from tuning.optimize import Problem, TuneConfig, Tuner
 from tuning.parametrize import GainParametrization
-from tuning.validate import validate_and_back_off
+from tuning.validate import line_point, validate_and_back_off
 
 
 def main(argv=None) -> int:
@@ -58,19 +54,13 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.at is not None:
-        param = GainParametrization("rise", start)
-        z_start, z_tuned = np.asarray(param.to_z(start)), np.asarray(param.to_z(tuned))
-        point = param.to_gains(z_start + args.at * (z_tuned - z_start))
+        point = line_point(GainParametrization("rise", start), start, tuned, args.at)
         save_gains(out / "gains.json", "rise", {k: np.asarray(v) for k, v in point.items()}, control)
         print(f"a = {args.at:g} -> {out / 'gains.json'}")
         return 0
     if args.realism is None:
         p.error("--realism is required unless --at is given")
-    settings = SimSettings(saturate=True, record=False, realism=load_realism(args.realism),
-                           control=ControlSettings(**control))  # fmt: skip
-    problem = Problem(model, nominal, paper_scenario(2), "rise", start, settings)
-    tuner = Tuner(problem, TuneConfig(draws=1, heldout_draws=args.chunk, seed=args.seed),
-                  GainParametrization("rise", start))  # fmt: skip
+    tuner = profile_tuner(model, nominal, start, control, args.realism, args.chunk, args.seed)
     validation = validate_and_back_off(tuner, start, tuned, args.draws, args.target, steps=args.steps)
     gains = validation.pop("gains")
     if validation["reached"]:

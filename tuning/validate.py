@@ -47,13 +47,11 @@ def validate_and_back_off(tuner, start_gains, tuned_gains, draws: int, target: f
             f"{draws} validation draws cannot show a success rate of {target:g}: even with no failure the "
             f"{confidence:.0%} lower bound is {best:.4%}; use at least {_draws_needed(target, confidence)} draws"
         )
-    param = tuner.param
-    z_start, z_tuned = np.asarray(param.to_z(start_gains)), np.asarray(param.to_z(tuned_gains))
     points, rollouts, started = [], 0, time.perf_counter()
     chosen = None
     for i in range(steps + 1):
         fraction = round(1.0 - i / steps, 12)
-        gains = param.to_gains(z_start + fraction * (z_tuned - z_start))
+        gains = line_point(tuner.param, start_gains, tuned_gains, fraction)
         successes, trials, counts = _fly(tuner, gains, draws, allowed)
         rollouts += trials
         bound = success_lower_bound(successes, trials, confidence)
@@ -79,6 +77,13 @@ def validate_and_back_off(tuner, start_gains, tuned_gains, draws: int, target: f
         "rollouts": rollouts,
         "wall_time_s": time.perf_counter() - started,
     }
+
+
+def line_point(param, start_gains: dict, tuned_gains: dict, fraction: float) -> dict:
+    """The gains at ``fraction`` of the straight line in ``param``'s log-gain space:
+    z(a) = z_start + a (z_tuned - z_start), a = 0 the start, a = 1 the tuned gains."""
+    z_start, z_tuned = np.asarray(param.to_z(start_gains)), np.asarray(param.to_z(tuned_gains))
+    return param.to_gains(z_start + fraction * (z_tuned - z_start))
 
 
 def _fly(tuner, gains, draws: int, allowed: int) -> tuple[int, int, dict]:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import rise_jax
-from rise_jax.analysis.sampled_loop import analysis_window, make_loop_spectrum
+from rise_jax.analysis.sampled_loop import analysis_window, make_loop_spectrum, spectral_radius
 from rise_jax.batch.uncertainty import UncertaintySpec
 from rise_jax.loop.realism import Realism, load_realism, realism_for_key
 from rise_jax.loop.rollout import OK, SimSettings, make_rollout
@@ -120,19 +120,52 @@ def test_window_covers_three_samples_of_the_slowest_sensor(paper):
 
 
 @pytest.mark.slow
+def _defective_loop_map(rng, n=12, delay=5):
+    """A map shaped like the sampled loop's over a window shorter than its latency: a random
+    block with a dominant complex pair, and a delay line the loop is sampled into whose
+    oldest entry reaches nothing within the window (a nilpotent Jordan block: eigenvalue 0
+    ``delay`` times, one eigenvector)."""
+    a = 0.3 * rng.standard_normal((n, n))
+    a[:2, :2] = [[0.9, -0.5], [0.5, 0.9]]  # |lambda| = 1.03: the slowest mode
+    phi = np.zeros((n + delay, n + delay))
+    phi[:n, :n] = a
+    phi[n + 1:, n:-1] += np.eye(delay - 1)  # the shift register
+    phi[n, :n] = rng.standard_normal(n)  # the loop is sampled into the line
+    return phi
+
+
+def test_spectral_radius_gradient_on_a_defective_map():
+    """The eigenvector matrix of a map with a delay line is singular, so the derivative through
+    all eigenvalues (jnp.linalg.eigvals) is nan; the radius's own, from the dominant
+    eigenvalue's left and right eigenvectors, equals the central difference."""
+    rng = np.random.default_rng(0)
+    phi = _defective_loop_map(rng)
+    assert np.linalg.cond(np.linalg.eig(phi)[1]) > 1e8  # defective: what breaks the general derivative
+    assert not np.all(np.isfinite(jax.grad(lambda a: jnp.max(jnp.abs(jnp.linalg.eigvals(a))))(phi)))
+    radius = float(spectral_radius(phi))
+    assert radius == pytest.approx(np.max(np.abs(np.linalg.eigvals(phi))), rel=1e-12)
+    grad = np.asarray(jax.jit(jax.grad(spectral_radius))(phi))
+    direction = rng.standard_normal(phi.shape)
+    h = 1e-7
+    fd = (np.max(np.abs(np.linalg.eigvals(phi + h * direction))) - np.max(np.abs(np.linalg.eigvals(phi - h * direction)))) / (2 * h)
+    np.testing.assert_allclose(np.sum(grad * direction), fd, rtol=1e-6)
+
+
 def test_growth_rate_gradient_matches_finite_differences(paper):
     """d sigma / d log(attitude K_fd) by autodiff (through the eigenvalues of a forward-mode
-    Jacobian) against central differences, on the 20/40 ms lagging hexarotor."""
+    Jacobian over a window of several periods, each period rematerialised in the backward
+    pass) against central differences, on the lab vehicle: sensors, Kalman filters and the
+    20/40 ms lagging hexarotor in the map."""
     model, nominal = paper
-    settings = SimSettings(duration=1.0, record=False, realism=_lagging(0.02, 0.04))
+    settings = SimSettings(duration=1.0, record=False, realism=load_realism("lab"))
     gains = rise_jax.default_gains("rise", model, nominal)
     scenario = paper_scenario(2, model.n_joints)
-    spectrum = make_loop_spectrum(model, "rise", settings)
+    spectrum = make_loop_spectrum(model, "rise", settings, window=3)
     mask = jnp.zeros(4 + model.n_joints).at[1:4].set(1.0)
 
     def growth(s):
         g = dict(gains, K_fd=gains["K_fd"] * jnp.exp(s * mask))
-        return spectrum(nominal, nominal, g, scenario).growth_rate
+        return spectrum(nominal, nominal, g, scenario, jax.random.key(3)).growth_rate
 
     value_and_grad = jax.jit(jax.value_and_grad(growth))
     _, grad = value_and_grad(0.0)

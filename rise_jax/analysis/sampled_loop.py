@@ -79,6 +79,34 @@ def windows_over(settings: SimSettings, every: float, most: int = 64) -> int:
     return max(1, min(most, (settings.n_steps - 1) // stride + 1))
 
 
+@jax.custom_jvp
+def spectral_radius(phi):
+    """rho(Phi) = max |lambda_i| of a real square matrix, differentiable where the largest
+    eigenvalue is simple (one real eigenvalue or one complex pair).
+
+    The derivative of the eigenvalues that ``jnp.linalg.eigvals`` gives goes through the
+    inverse of the whole eigenvector matrix, and the sampled loop's map is defective (its
+    delay lines and held samples are nilpotent Jordan blocks: eigenvalue 0, one
+    eigenvector for many states), so that inverse does not exist and the gradient is nan.
+    The radius needs only its own eigenvalue's: with Phi v = lambda v and u^T Phi =
+    lambda u^T, d lambda = u^T dPhi v / (u^T v) and d rho = Re(conj(lambda) d lambda) / rho.
+    """
+    return jnp.max(jnp.abs(jnp.linalg.eigvals(phi)))
+
+
+@spectral_radius.defjvp
+def _spectral_radius_jvp(primals, tangents):
+    (phi,), (dphi,) = primals, tangents
+    w, right = jnp.linalg.eig(phi)
+    i = jnp.argmax(jnp.abs(w))
+    lam, v = w[i], right[:, i]
+    w_left, left = jnp.linalg.eig(phi.T)
+    u = left[:, jnp.argmin(jnp.abs(w_left - lam))]  # the same eigenvalue's left eigenvector
+    dlam = (u @ (dphi.astype(v.dtype) @ v)) / (u @ v)
+    rho = jnp.abs(lam)
+    return rho, jnp.real(jnp.conj(lam) * dlam) / rho
+
+
 def make_loop_spectrum(model, controller: str, settings: SimSettings = SimSettings(), window: int | None = None,
                        every: float | None = None, count: int = 1):  # fmt: skip
     """``spectrum(true_params, nominal, gains, scenario, key=None, sign_eps=None, realism_params=None) -> LoopSpectrum``.
@@ -121,6 +149,11 @@ def make_loop_spectrum(model, controller: str, settings: SimSettings = SimSettin
             return jax.tree.unflatten(treedef, rebuilt)
 
         def fly(state, k0, steps):
+            # Rematerialised: the gradient of Phi goes back through the forward-mode Jacobian,
+            # and a period's residuals carry one copy per tangent (d of them); stored for every
+            # period of the window and every draw they grow to gigabytes (docs/performance.md).
+            # Recomputed instead, only the carry (the state and its d tangents) is kept per period.
+            @jax.checkpoint
             def body(s, k):
                 return loop.period(s, k)[0], None
 
@@ -133,8 +166,8 @@ def make_loop_spectrum(model, controller: str, settings: SimSettings = SimSettin
             # eigenvalue 1 is structural. Zeroing its row and column leaves the other modes as they are.
             carried = jax.lax.stop_gradient(jnp.all(jnp.abs(phi - eye) <= 1e-12, axis=1))
             keep = (~carried).astype(phi.dtype)
-            eigenvalues = jnp.linalg.eigvals(phi * keep[:, None] * keep[None, :])
-            return jnp.max(jnp.abs(eigenvalues)), eigenvalues
+            loop_map = phi * keep[:, None] * keep[None, :]
+            return spectral_radius(loop_map), jnp.linalg.eigvals(jax.lax.stop_gradient(loop_map))
 
         def flown(state, k0, steps):
             """(state ``steps`` periods on, whether the flight failed on the way: the rollout's tests)."""

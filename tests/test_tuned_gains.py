@@ -1,5 +1,5 @@
 """The shipped tuned gains (rise_tuned.json, dob_tuned.json, asmc_tuned.json, and
-rise_lab_tuned.json for the lab vehicle).
+rise_lab_tuned.json and rise_lab_wide_tuned.json for the lab vehicle).
 
 They were produced by ``python -m experiments.tuning_headline`` (docs/results.md). The
 fast checks: each file loads, stays inside the control-rate limit on draws it was not
@@ -86,11 +86,13 @@ def test_rise_tuned_is_twenty_times_below_table_i_at_full_horizon():
     assert final(tuned) * 20 <= final(table), (final(tuned), final(table))
 
 
-def test_rise_lab_tuned_flies_the_lab_vehicle_with_the_filter_it_carries():
-    """rise_lab_tuned.json keeps Theorem 2, carries its 20 rad/s filtered attitude reference,
-    and flies 4 lab draws (per-body +-30 %, 3 s, exact sign) where Table I with the default
-    filter fails on every one. The 3000-draw certificate is in docs/results.md."""
-    path = GAINS_DIR / "rise_lab_tuned.json"
+@pytest.mark.parametrize("filename", ["rise_lab_tuned.json", "rise_lab_wide_tuned.json"])
+def test_rise_lab_tuned_flies_the_lab_vehicle_with_the_filter_it_carries(filename):
+    """The lab files keep Theorem 2, carry their 20 rad/s filtered attitude reference, and
+    fly 4 lab draws (per-body +-30 %, 3 s, exact sign) where Table I with the default
+    filter fails on every one (one compiled program for both files). The 3000-draw
+    certificates, and rise_lab_wide_tuned.json's under harsh, are in docs/results.md."""
+    path = GAINS_DIR / filename
     gains = {k: jnp.asarray(v) for k, v in load_gains(path, 2, "rise", warn=False)[1].items()}
     assert theorem2_violations("rise", {k: np.asarray(v) for k, v in gains.items()}, 2) == []
     control = load_gains_control(path)
@@ -107,3 +109,23 @@ def test_rise_lab_tuned_flies_the_lab_vehicle_with_the_filter_it_carries():
 
     assert np.all(statuses(gains, ControlSettings(**control)) == OK)
     assert np.all(statuses(rise_jax.default_gains("rise"), ControlSettings()) != OK)
+
+
+@pytest.mark.slow
+def test_rise_lab_wide_tuned_flies_harsh_draws():
+    """rise_lab_wide_tuned.json, tuned over a wider lab and never on harsh, flies 16 harsh
+    draws for 15 s (per-body +-30 %, exact sign, limits on); rise_lab_tuned.json, tuned on
+    lab's own spread, loses some of the same draws."""
+    model, nominal = rise_jax.paper_model()
+
+    def statuses(filename):
+        path = GAINS_DIR / filename
+        gains = {k: jnp.asarray(v) for k, v in load_gains(path, 2, "rise", warn=False)[1].items()}
+        settings = SimSettings(duration=15.0, saturate=True, record=False, realism=load_realism("harsh"),
+                               control=ControlSettings(**load_gains_control(path)))  # fmt: skip
+        result = run_montecarlo(model, "rise", nominal, gains, paper_scenario(2), UncertaintySpec(),
+                                jax.random.PRNGKey(5151), 16, settings, chunk=16)  # fmt: skip
+        return np.asarray(result.metrics.status)
+
+    assert np.all(statuses("rise_lab_wide_tuned.json") == OK)
+    assert np.any(statuses("rise_lab_tuned.json") != OK)

@@ -119,7 +119,6 @@ def test_window_covers_three_samples_of_the_slowest_sensor(paper):
         make_loop_spectrum(model, "rise", SimSettings(), window=0)
 
 
-@pytest.mark.slow
 def _defective_loop_map(rng, n=12, delay=5):
     """A map shaped like the sampled loop's over a window shorter than its latency: a random
     block with a dominant complex pair, and a delay line the loop is sampled into whose
@@ -151,6 +150,7 @@ def test_spectral_radius_gradient_on_a_defective_map():
     np.testing.assert_allclose(np.sum(grad * direction), fd, rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_growth_rate_gradient_matches_finite_differences(paper):
     """d sigma / d log(attitude K_fd) by autodiff (through the eigenvalues of a forward-mode
     Jacobian over a window of several periods, each period rematerialised in the backward

@@ -40,7 +40,7 @@ from rise_jax.loop.realism import load_realism
 from rise_jax.loop.rollout import SimSettings
 from rise_jax.robot.model import paper_model
 from rise_jax.scenarios.references import paper_scenario
-from tuning.loss import LossConfig
+from tuning.loss import LossConfig, default_stability_weight
 from tuning.optimize import Problem, TuneConfig, Tuner
 from tuning.parametrize import GainParametrization
 
@@ -56,10 +56,10 @@ def build_tuner(args):
     model, nominal = paper_model()
     gains = load_gains(args.gains, model.n_joints, "rise", warn=False)[1]
     control = load_gains_control(args.gains)
-    realism = load_realism(args.realism)
-    settings = SimSettings(duration=args.duration, checkpoint_every=500, saturate=True, record=False, realism=realism,
+    settings = SimSettings(duration=args.duration, checkpoint_every=500, saturate=True, record=False,
+                           realism=load_realism(args.realism),
                            control=ControlSettings(**control))  # fmt: skip
-    loss = LossConfig(stability_weight=0.0 if realism.ideal else 0.1, stability_every=args.stability_every)
+    loss = LossConfig(stability_weight=default_stability_weight(settings), stability_every=args.stability_every)
     problem = Problem(model, nominal, paper_scenario(2), "rise", gains, settings, loss=loss)
     config = TuneConfig(draws=args.draws, heldout_draws=args.heldout_draws, seed=0)
     return Tuner(problem, config, GainParametrization("rise", gains, enforce_theorem2=True))
@@ -105,7 +105,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     records, index, count = [], 0, 1
-    base = [a for a in (argv if argv is not None else sys.argv[1:])]
+    base = list(argv if argv is not None else sys.argv[1:])
     while index < count:
         # No persistent cache here: every program compiles.
         done = subprocess.run([sys.executable, "-m", "experiments.tune_compile_memory", *base, "--program", str(index)],

@@ -29,7 +29,7 @@ from rise_jax.scenarios.tool_family import Rejections
 from rise_jax.batch.processes import is_writer
 from rise_jax.batch.statistics import failures_allowed, success_lower_bound
 from tuning.lemma2 import lemma2_floors
-from tuning.loss import LossConfig
+from tuning.loss import LossConfig, default_stability_weight
 from tuning.optimize import Problem, RunFiles, TuneConfig, Tuner, run_tuning, training_draw_set
 from tuning.parametrize import GainParametrization, parse_bounds
 from tuning.tuner import HELD_OUT_STREAM
@@ -159,8 +159,8 @@ def prepare(args):
         tool_weight=args.tool_weight, effort_weight=args.effort_weight, cvar_alpha=args.cvar,
         margin_weight=args.margin_weight, failure_cost=args.failure_cost, position_error=args.position_error,
         rate_weight=args.rate_weight, rate_limit=args.rate_limit,
-        stability_weight=_stability_weight(args.stability_weight, settings), stability_limit=args.stability_limit,
-        stability_every=args.stability_every,
+        stability_weight=default_stability_weight(settings) if args.stability_weight is None else args.stability_weight,
+        stability_limit=args.stability_limit, stability_every=args.stability_every,
     )  # fmt: skip
     config = common.usage(
         TuneConfig, method=args.method, iterations=args.iterations, draws=args.draws,
@@ -291,13 +291,6 @@ def _check_split_over_processes(args) -> None:
 
 def _quiet(*_args, **_kwargs) -> None:
     """The log of a process other than 0: process 0 prints for the run."""
-
-
-def _stability_weight(given, settings) -> float:
-    """The sampled-loop term's weight: as given, else 0.1 on a vehicle with sensors or actuators, 0 on the ideal plant."""
-    if given is not None:
-        return given
-    return 0.0 if settings.realism.ideal else 0.1
 
 
 def _mm(report: dict, name: str) -> str:

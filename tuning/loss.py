@@ -143,6 +143,12 @@ def draw_cost(metrics, config: LossConfig, n_joints: int, rate_factors=None):
     return tracking + margin + rate + config.failure_cost * (1.0 - metrics.completed_fraction)
 
 
+def default_stability_weight(settings) -> float:
+    """The sampled-loop term's weight when none is given: 0.1 on a vehicle with sensors or
+    actuators (:attr:`LossConfig.stability_weight`'s units), 0 on the ideal plant."""
+    return 0.0 if settings.realism.ideal else 0.1
+
+
 def stability_penalty(growth_rate, growth_grad, config: LossConfig):
     """(w_g relu(sigma - sigma_max)^2, its gradient in z) per draw, from the growth rates (B,)
     and their gradients (B, P) of :func:`make_batch_stability`: 0 while the sampled loop's

@@ -80,9 +80,10 @@ def windows_over(settings: SimSettings, every: float, most: int = 64) -> int:
 
 
 @jax.custom_jvp
-def spectral_radius(phi):
-    """rho(Phi) = max |lambda_i| of a real square matrix, differentiable where the largest
-    eigenvalue is simple (one real eigenvalue or one complex pair).
+def radius_and_eigenvalues(phi):
+    """(rho(Phi) = max |lambda_i|, the eigenvalues) of a real square matrix; rho is
+    differentiable where the largest eigenvalue is simple (one real eigenvalue or one
+    complex pair), the eigenvalues are reported, not differentiated (their tangent is 0).
 
     The derivative of the eigenvalues that ``jnp.linalg.eigvals`` gives goes through the
     inverse of the whole eigenvector matrix, and the sampled loop's map is defective (its
@@ -91,11 +92,12 @@ def spectral_radius(phi):
     The radius needs only its own eigenvalue's: with Phi v = lambda v and u^T Phi =
     lambda u^T, d lambda = u^T dPhi v / (u^T v) and d rho = Re(conj(lambda) d lambda) / rho.
     """
-    return jnp.max(jnp.abs(jnp.linalg.eigvals(phi)))
+    eigenvalues = jnp.linalg.eigvals(phi)
+    return jnp.max(jnp.abs(eigenvalues)), eigenvalues
 
 
-@spectral_radius.defjvp
-def _spectral_radius_jvp(primals, tangents):
+@radius_and_eigenvalues.defjvp
+def _radius_and_eigenvalues_jvp(primals, tangents):
     (phi,), (dphi,) = primals, tangents
     w, right = jnp.linalg.eig(phi)
     i = jnp.argmax(jnp.abs(w))
@@ -104,7 +106,12 @@ def _spectral_radius_jvp(primals, tangents):
     u = left[:, jnp.argmin(jnp.abs(w_left - lam))]  # the same eigenvalue's left eigenvector
     dlam = (u @ (dphi.astype(v.dtype) @ v)) / (u @ v)
     rho = jnp.abs(lam)
-    return rho, jnp.real(jnp.conj(lam) * dlam) / rho
+    return (rho, w), (jnp.real(jnp.conj(lam) * dlam) / rho, jnp.zeros_like(w))
+
+
+def spectral_radius(phi):
+    """rho(Phi), differentiable as :func:`radius_and_eigenvalues` says."""
+    return radius_and_eigenvalues(phi)[0]
 
 
 def make_loop_spectrum(model, controller: str, settings: SimSettings = SimSettings(), window: int | None = None,
@@ -166,8 +173,7 @@ def make_loop_spectrum(model, controller: str, settings: SimSettings = SimSettin
             # eigenvalue 1 is structural. Zeroing its row and column leaves the other modes as they are.
             carried = jax.lax.stop_gradient(jnp.all(jnp.abs(phi - eye) <= 1e-12, axis=1))
             keep = (~carried).astype(phi.dtype)
-            loop_map = phi * keep[:, None] * keep[None, :]
-            return spectral_radius(loop_map), jnp.linalg.eigvals(jax.lax.stop_gradient(loop_map))
+            return radius_and_eigenvalues(phi * keep[:, None] * keep[None, :])
 
         def flown(state, k0, steps):
             """(state ``steps`` periods on, whether the flight failed on the way: the rollout's tests)."""

@@ -102,8 +102,8 @@ def test_restoration_moves_only_the_gains_acting_on_the_violated_coordinate(case
     tuner = family_tuner
     z0 = tuner.param.initial_z
     assert float(jnp.max(tuner.control_rate(z0, 0)[0])) > CONTROL_RATE_LIMIT
-    z, steps = restore_control_rate(tuner, z0, 0)
-    assert 0 < steps < 20
+    z, steps, met = restore_control_rate(tuner, z0, 0)
+    assert 0 < steps < 20 and met
     assert float(jnp.max(tuner.control_rate(z, 0)[0])) <= CONTROL_RATE_LIMIT
     # Least-norm: a gain moves in proportion to its effect on the violated factor, so the
     # u-channel and attitude gains (which reach the last joint only through the inertia
@@ -111,8 +111,8 @@ def test_restoration_moves_only_the_gains_acting_on_the_violated_coordinate(case
     moved = {line.split(" ")[0] for line in moved_gains(tuner.param, z0, z, rtol=1e-2)}
     assert moved <= {"K_f[5]", "K_fd[5]", "rho_f[0]"}, moved
     assert float(tuner.param.to_gains(z)["K_f"][5]) < 0.5 * float(hand["K_f"][5])
-    again, none = restore_control_rate(tuner, z, 0)
-    assert none == 0 and np.array_equal(np.asarray(again), np.asarray(z))
+    again, none, met = restore_control_rate(tuner, z, 0)
+    assert none == 0 and met and np.array_equal(np.asarray(again), np.asarray(z))
 
 
 def test_loss_config_checks_the_rate_settings():
@@ -135,7 +135,7 @@ def family_tuner(case):
 def test_gradient_on_a_family_draw_matches_finite_differences(family_tuner):
     """d(batch loss)/dz after restoration (smooth sign, f64): central differences to 1e-5 relative."""
     tuner = family_tuner
-    z, _ = restore_control_rate(tuner, tuner.param.initial_z, 0)
+    z = restore_control_rate(tuner, tuner.param.initial_z, 0).z
     loss, grad, info = tuner.loss_and_grad(z, 0)
     assert bool(jnp.all(info.ok)) and bool(jnp.all(info.used))
     value = lambda zz: float(tuner.loss_and_grad(zz, 0)[0])  # noqa: E731
@@ -154,7 +154,7 @@ def test_restoration_removes_the_exploding_gradient(case, family_tuner):
     # otherwise give the loss another signature, and it would compile a second time.
     params = jax.tree.map(lambda x, drawn: jnp.stack([x, x]).astype(drawn.dtype), light, draws.params)
     z0 = tuner.param.initial_z
-    z, _ = restore_control_rate(tuner, z0, 0)
+    z = restore_control_rate(tuner, z0, 0).z
     norms = [float(jnp.linalg.norm(tuner.batch_loss(zz, params, draws.disturbance, keys, 0, family_scenario)[1]))
              for zz in (z0, z)]  # fmt: skip
     assert np.isfinite(norms[1]) and norms[0] > 1e4 * norms[1], norms

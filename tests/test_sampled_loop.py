@@ -187,9 +187,9 @@ def test_tuner_restores_a_diverging_loop_to_a_decaying_one(paper):
     tuner = Tuner(problem, TuneConfig(draws=2, heldout_draws=2), GainParametrization("rise", gains))
     z0 = tuner.param.initial_z
     assert np.all(tuner.stability(z0, 0)[0] > 0)
-    z, steps = restore_stability(tuner, z0, 0)
+    z, steps, met = restore_stability(tuner, z0, 0)
     sigma = tuner.stability(z, 0)[0]
-    assert 0 < steps <= 20 and np.all(sigma < 0), sigma
+    assert 0 < steps <= 20 and met and np.all(sigma < 0), sigma
     restored = tuner.param.to_gains(z)
     metrics = jax.jit(make_rollout(model, "rise", settings))(nominal, nominal, restored, problem.scenario,
                                                              jax.random.key(0)).metrics  # fmt: skip

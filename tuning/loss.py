@@ -248,11 +248,12 @@ def make_batch_evaluation(model, controller: str, settings, config: LossConfig, 
 
 
 def make_batch_stability(model, controller: str, param, settings, every: float, per_draw_reference: bool = False):
-    """Jitted ``stability(z, nominal, draw_params, scenario, keys, eps=None) -> (sigma, d sigma / dz)``.
+    """Jitted ``stability(z, nominal, draw_params, scenario, keys, eps=None) -> (sigma, d sigma / dz, rates)``.
 
-    Per draw (B,), (B, P): the sampled loop's growth rate on each draw's vehicle
-    (rise_jax.analysis.sampled_loop), the largest over windows ``every`` seconds apart along the
-    horizon, and its gradient; a non-finite draw gives sigma = nan and a
+    Per draw (B,), (B, P), (B, T): the sampled loop's growth rate on each draw's vehicle
+    (rise_jax.analysis.sampled_loop), the largest over T windows ``every`` seconds apart along the
+    horizon, its gradient (that of the window holding the largest), and every window's
+    growth rate (nan past a failure); a non-finite draw gives sigma = nan and a
     zero gradient. The penalty of the module docstring is formed from these outside the
     program (:func:`stability_penalty`), so its weight and limit change nothing compiled.
     A program of its own, beside the rollout's loss: a second-order program through the
@@ -263,14 +264,15 @@ def make_batch_stability(model, controller: str, param, settings, every: float, 
 
     def growth(z, nominal, params, scenario, key, eps):
         vehicle = realism_for_key(settings.realism, model, params.base_mass.dtype, key)
-        return spectrum(params, nominal, param.to_gains(z), scenario, key, sign_eps=eps, realism_params=vehicle).growth_rate
+        loop = spectrum(params, nominal, param.to_gains(z), scenario, key, sign_eps=eps, realism_params=vehicle)
+        return loop.growth_rate, jax.lax.stop_gradient(loop.growth_rates)
 
-    one = jax.value_and_grad(growth)
+    one = jax.value_and_grad(growth, has_aux=True)
 
     def per_draw(z, nominal, params, scenario, key, eps):
-        sigma, grad = one(z, nominal, params, scenario, key, eps)
+        (sigma, rates), grad = one(z, nominal, params, scenario, key, eps)
         finite = jnp.isfinite(sigma) & jnp.all(jnp.isfinite(grad))
-        return jnp.where(finite, sigma, jnp.nan), jnp.where(finite, grad, 0.0)
+        return jnp.where(finite, sigma, jnp.nan), jnp.where(finite, grad, 0.0), jnp.where(finite, rates, jnp.nan)
 
     return jax.jit(jax.vmap(per_draw, in_axes=_axes(per_draw_reference) + (None,)))
 

@@ -18,12 +18,14 @@ from __future__ import annotations
 import math
 import os
 import time
+from typing import NamedTuple
 
 import cma
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import scipy.optimize
 
 from tuning.checkpoint import HISTORY_FIELDS, CheckpointError, RunFiles, has_checkpoint, run_fingerprint
 from tuning.tuner import Problem, TuneConfig, Tuner, heldout_report, training_draw_set
@@ -47,8 +49,16 @@ RESTORE_TARGET = 0.98  # restore every factor to this fraction of the limit (a l
 RESTORE_MAX_STEP = 1.0  # largest change of one z entry per step (log-gain units: a factor e)
 
 
-def restore_control_rate(tuner: Tuner, z, iteration: int):
-    """(z, steps): z moved until every training draw of ``iteration`` meets the control-rate
+class Restored(NamedTuple):
+    """What a restoration did: the point it reached, its steps, and whether every draw meets the limit there."""
+
+    z: object
+    steps: int
+    met: bool
+
+
+def restore_control_rate(tuner: Tuner, z, iteration: int) -> Restored:
+    """z moved until every training draw of ``iteration`` meets the control-rate
     limit (``LossConfig.rate_limit``; rise_jax.analysis.control_rate), unchanged if it already does.
 
     The optimiser's projection onto the feasible side: outside it the rollout gradient
@@ -56,11 +66,11 @@ def restore_control_rate(tuner: Tuner, z, iteration: int):
     Each step is the smallest change of z (least-norm, log-gain units) that brings every
     violated coordinate's worst draw to RESTORE_TARGET x the limit to first order, so
     gains that do not act on a violated factor do not move. A limit it cannot reach in RESTORE_STEPS (frozen
-    or bounded gains) leaves the penalty in the loss to do the rest.
+    or bounded gains) leaves the penalty in the loss to do the rest (``met`` False).
     """
     limit = tuner.problem.loss.rate_limit
     if tuner.problem.loss.rate_weight == 0:
-        return z, 0
+        return Restored(z, 0, True)
     for step in range(RESTORE_STEPS + 1):
         factors, jacobian = (np.asarray(x, dtype=np.float64) for x in tuner.control_rate(z, iteration))
         worst = np.argmax(factors, axis=0)  # per coordinate, the draw with the largest factor
@@ -68,61 +78,128 @@ def restore_control_rate(tuner: Tuner, z, iteration: int):
         worst_factor, worst_row = factors[worst, columns], jacobian[worst, columns]
         active = worst_factor > limit
         if not active.any():
-            return z, step
+            return Restored(z, step, True)
+        if step == RESTORE_STEPS:
+            break
         # One equation per violated coordinate (its worst draw; the other draws' rows are
         # nearly parallel to it, and asking all of them to land on the target exactly
         # would take huge steps), least-norm, the step capped at a factor e per gain.
         residual = worst_factor[active] - RESTORE_TARGET * limit
         dz = np.linalg.lstsq(worst_row[active], -residual, rcond=None)[0]
-        dz *= min(1.0, RESTORE_MAX_STEP / max(np.max(np.abs(dz)), 1e-300))
-        z = tuner.place(jnp.asarray(np.asarray(z, dtype=np.float64) + dz, dtype=jnp.asarray(z).dtype))
-    return z, RESTORE_STEPS
+        z = tuner.place(jnp.asarray(np.asarray(z, dtype=np.float64) + _capped(dz), dtype=jnp.asarray(z).dtype))
+    return Restored(z, RESTORE_STEPS, False)
+
+
+def _capped(dz):
+    """dz scaled so that no z entry moves by more than RESTORE_MAX_STEP."""
+    return dz * min(1.0, RESTORE_MAX_STEP / max(np.max(np.abs(dz)), 1e-300))
 
 
 # 1/s: restore the slowest mode's growth rate to this much below the limit. Small: an integral
 # loop's slowest mode decays slowly by nature (Table I on the ideal plant: -0.0015 /s), so a
 # target far below 0 cannot be reached and would only make the Newton steps overshoot.
 STABILITY_MARGIN = 0.05
+STABILITY_HALVINGS = 4  # a step after which a draw's flight fails is halved up to this many times
 
 
-def restore_stability(tuner: Tuner, z, iteration: int):
-    """(z, steps): z moved until the sampled loop's growth rate (rise_jax.analysis.sampled_loop) is
+def least_norm_step(rows, bounds):
+    """The smallest dz with ``rows @ dz <= bounds`` (a quadratic programme, SLSQP), or None where
+    no dz meets them all. ``rows`` (m, P): linearised constraints, ``bounds`` (m,)."""
+    scale = np.maximum(np.linalg.norm(rows, axis=1), 1e-300)  # each row to unit length: one tolerance for all
+    a, b = rows / scale[:, None], bounds / scale
+    start = np.linalg.lstsq(a, np.minimum(b, 0.0), rcond=None)[0]
+    result = scipy.optimize.minimize(
+        lambda x: 0.5 * x @ x, start, jac=lambda x: x, method="SLSQP",
+        constraints=[{"type": "ineq", "fun": lambda x: b - a @ x, "jac": lambda x: -a}],
+        options={"maxiter": 200, "ftol": 1e-12},
+    )  # fmt: skip
+    dz = result.x
+    return dz if np.all(a @ dz <= b + 1e-6) else None
+
+
+def restore_stability(tuner: Tuner, z, iteration: int) -> Restored:
+    """z moved until the sampled loop's growth rate (rise_jax.analysis.sampled_loop) is
     below ``LossConfig.stability_limit`` on every training draw of ``iteration``; unchanged
     if it already is, or if the term is off.
 
     The same projection as :func:`restore_control_rate`, for the same reason: a rollout of
-    a loop that diverges from the start has a gradient dominated by the growing mode. Each
-    step is the least-norm Newton step that brings the worst draw's growth rate to
-    STABILITY_MARGIN below the limit to first order, capped at a factor e per gain; the
-    growth rate is the largest of several modes' (piecewise smooth), so the steps repeat.
+    a loop that diverges from the start has a gradient dominated by the growing mode.
+    The growth rate is the largest over the analysis windows along the flight, and each
+    evaluation gives the gradient of only the window holding it, so a Newton step on that
+    one alone pushes another window up and the next step pushes it back. So every
+    (draw, window) whose gradient has been seen is kept as a linearised constraint, with
+    its current growth rate and the latest gradient seen for it, and each step is the
+    least-norm change of z that brings all of them to STABILITY_MARGIN below the limit to
+    first order (:func:`least_norm_step`), capped at a factor e per gain. A step after
+    which a draw that flew no longer does (its growth rate turns nan: the gains left the
+    region where the flight holds) is halved, up to STABILITY_HALVINGS times.
+    ``met`` is False where the limit was not reached in RESTORE_STEPS evaluations.
     """
     loss = tuner.problem.loss
     if loss.stability_weight == 0:
-        return z, 0
+        return Restored(z, 0, True)
+    target = loss.stability_limit - STABILITY_MARGIN
+    seen: dict[tuple[int, int], np.ndarray] = {}  # (draw, window) -> its latest gradient row
+    accepted, step_taken, halvings = None, None, 0
+    dtype = jnp.asarray(z).dtype
     for step in range(RESTORE_STEPS + 1):
-        sigma, dsigma = tuner.stability(z, iteration)
+        sigma, dsigma, rates = tuner.stability_windows(z, iteration)
         finite = np.isfinite(sigma)
+        if accepted is not None and np.any(accepted[1] & ~finite):
+            if halvings == STABILITY_HALVINGS or step == RESTORE_STEPS:
+                return Restored(accepted[0], step, False)
+            halvings += 1
+            step_taken = step_taken / 2
+            z = tuner.place(jnp.asarray(np.asarray(accepted[0], dtype=np.float64) + step_taken, dtype=dtype))
+            continue
         if not finite.any():
-            return z, step
-        worst = int(np.argmax(np.where(finite, sigma, -np.inf)))
-        excess = float(sigma[worst]) - loss.stability_limit
-        if excess <= 0:
-            return z, step
-        row = np.asarray(dsigma[worst], dtype=np.float64)
-        norm2 = float(row @ row)
-        if not norm2 > 0 or not np.isfinite(norm2):
-            return z, step  # no gain moves this mode (frozen or bounded): the penalty does the rest
-        dz = -(excess + STABILITY_MARGIN) * row / norm2
-        dz *= min(1.0, RESTORE_MAX_STEP / max(np.max(np.abs(dz)), 1e-300))
-        z = tuner.place(jnp.asarray(np.asarray(z, dtype=np.float64) + dz, dtype=jnp.asarray(z).dtype))
-    return z, RESTORE_STEPS
+            return Restored(z, step, False)
+        if np.max(sigma[finite]) <= loss.stability_limit:
+            return Restored(z, step, True)
+        if step == RESTORE_STEPS:
+            break
+        for draw in np.flatnonzero(finite):
+            seen[(int(draw), int(np.nanargmax(rates[draw])))] = np.asarray(dsigma[draw], dtype=np.float64)
+        keys = [key for key in seen if np.isfinite(rates[key])]
+        rows = np.array([seen[key] for key in keys])
+        if not np.any(np.sum(rows * rows, axis=1) > 0):
+            return Restored(z, step, False)  # no gain moves these modes (frozen or bounded): the penalty does the rest
+        current = np.array([rates[key] for key in keys], dtype=np.float64)
+        dz = least_norm_step(rows, target - current)
+        if dz is None:
+            return Restored(z, step, False)
+        accepted, step_taken, halvings = (z, finite), _capped(dz), 0
+        z = tuner.place(jnp.asarray(np.asarray(z, dtype=np.float64) + step_taken, dtype=dtype))
+    return Restored(z, RESTORE_STEPS, False)
 
 
-def restore_limits(tuner: Tuner, z, iteration: int):
-    """(z, control-rate steps, stability steps): :func:`restore_control_rate`, then :func:`restore_stability`."""
-    z, rate_steps = restore_control_rate(tuner, z, iteration)
-    z, stability_steps = restore_stability(tuner, z, iteration)
-    return z, rate_steps, stability_steps
+class Restorations(NamedTuple):
+    """:func:`restore_limits`'s result: the point, and each restoration's steps and whether it met its limit."""
+
+    z: object
+    rate: Restored
+    stability: Restored
+
+
+def restore_limits(tuner: Tuner, z, iteration: int) -> Restorations:
+    """:func:`restore_control_rate`, then :func:`restore_stability` from where it ended."""
+    rate = restore_control_rate(tuner, z, iteration)
+    stability = restore_stability(tuner, rate.z, iteration)
+    return Restorations(stability.z, rate, stability)
+
+
+def restoration_line(restored: Restorations, loss, moved) -> str | None:
+    """What the start's restoration did, in one line (None where it moved nothing): each limit
+    reached and in how many steps, each one missed, and ``moved()``'s gain entries."""
+    limits = [(restored.rate, f"the control-rate limit {loss.rate_limit:g}"),
+              (restored.stability, f"a sampled-loop growth rate below {loss.stability_limit:g} /s")]  # fmt: skip
+    reached = [f"{what} in {r.steps} steps" for r, what in limits if r.steps and r.met]
+    missed = [f"{what} after {r.steps} steps (the loss's penalty goes on from there)" for r, what in limits if not r.met]
+    if not reached and not missed:
+        return None
+    entries = moved()
+    parts = ([f"restored {' and '.join(reached)}"] if reached else []) + [f"did not reach {m}" for m in missed]
+    return "; ".join(parts) + ": " + (", ".join(entries) if entries else "no entry moved by more than 1 %")
 
 
 def moved_gains(param, before, after, rtol: float = 0.01) -> list[str]:
@@ -256,15 +333,12 @@ class _Run:
             self._announce("control-rate check", self.tuner.config.draws)
         if loss.stability_weight:
             self._announce("sampled-loop stability check", self.tuner.config.draws)
-        restored, rate_steps, stability_steps = restore_limits(self.tuner, z, iteration)
-        self.files.write_start(self.tuner.param.to_gains(jnp.asarray(restored)))
-        if rate_steps or stability_steps:
-            moved = moved_gains(self.tuner.param, z, restored)
-            what = ([f"control-rate limit {loss.rate_limit:g} in {rate_steps} steps"] if rate_steps else []) + (
-                [f"sampled-loop growth rate below {loss.stability_limit:g} /s in {stability_steps} steps"]
-                if stability_steps else [])  # fmt: skip
-            self.log(f"restored {' and '.join(what)}: " + (", ".join(moved) if moved else "no entry moved by more than 1 %"))
-        return restored
+        restored = restore_limits(self.tuner, z, iteration)
+        self.files.write_start(self.tuner.param.to_gains(jnp.asarray(restored.z)))
+        line = restoration_line(restored, loss, lambda: moved_gains(self.tuner.param, z, restored.z))
+        if line:
+            self.log(line)
+        return restored.z
 
     def restore(self, state) -> tuple[int, list, dict]:
         """(first iteration, history, best) of a loaded checkpoint; sets the rollout counter."""
@@ -310,7 +384,7 @@ def _run_adam(run: _Run, state):
         loss, grad, _ = tuner.loss_and_grad(z, it)
         updates, opt_state = opt.update(grad, opt_state, z)
         updates = jax.tree.map(lambda u: step_scale * u, updates)
-        z = restore_limits(tuner, tuner.place(optax.apply_updates(z, updates)), it + 1)[0]
+        z = restore_limits(tuner, tuner.place(optax.apply_updates(z, updates)), it + 1).z
         held = math.nan
         if (it + 1) % config.eval_every == 0 or it == config.iterations - 1:
             held, best = run.improve(best, z, it)
@@ -320,7 +394,7 @@ def _run_adam(run: _Run, state):
                 step_scale *= 0.5
                 run.log(f"held-out cost {held:.4g} > {config.revert_factor:g} x best {best['cost']:.4g}: back to the "
                         f"best gains (iteration {best['iteration'] + 1}), step x {step_scale:g}")  # fmt: skip
-                z = restore_limits(tuner, tuner.place(jnp.asarray(best["z"], dtype=z.dtype)), it + 1)[0]
+                z = restore_limits(tuner, tuner.place(jnp.asarray(best["z"], dtype=z.dtype)), it + 1).z
                 opt_state = opt.init(z)
         arrays = {"z": z, **{f"opt_state_{i}": x for i, x in enumerate(jax.tree.leaves(opt_state))}}
         doc = {"step_scale": step_scale}

@@ -272,9 +272,12 @@ class Tuner:
     def stability(self, z, iteration: int, exact: bool = False):
         """(growth rate (B,), d growth rate / dz (B, P)), numpy, of the sampled loop on
         iteration's training draws (no rollout, not counted in the budget)."""
+        return self.stability_windows(z, iteration, exact)[:2]
+
+    def stability_windows(self, z, iteration: int, exact: bool = False):
+        """:meth:`stability`, and each window's growth rate (B, T) beside it (nan past a failure)."""
         fn = self.stability_exact_fn if exact else self.stability_fn
-        sigma, grad = fn(*self._stability_inputs(z, iteration, exact))
-        return np.asarray(sigma), np.asarray(grad)
+        return tuple(np.asarray(x) for x in fn(*self._stability_inputs(z, iteration, exact)))
 
     def _stability_inputs(self, z, iteration: int, exact: bool = False) -> tuple:
         draws, keys, scenario = self.training_draws(iteration, split=False)

@@ -162,7 +162,10 @@ def sampled_loop_growth(model, settings, every, draws, nominal, gains, batched):
 def format_growth(growth, by_time, starts, flown, realism: str, period: float, window: int) -> str:
     stable = int(np.sum(growth < 0))
     failed = int(np.sum(~flown))
-    verdict = "decays on every draw" if stable == len(growth) else f"UNSTABLE on {len(growth) - stable} draws"
+    # A local screen about each window's operating point, not a flight: gains whose linearised
+    # loop grows at some window can still fly every draw (docs/theory.md), so it is not called unstable.
+    verdict = ("decays on every draw" if stable == len(growth) else
+               f"grows on {len(growth) - stable} draws (linearised; montecarlo flies them)")  # fmt: skip
     if failed:
         verdict += f"; {failed} flights failed before the last window"
     worst = int(np.argmax(by_time))

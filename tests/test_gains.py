@@ -164,7 +164,8 @@ SEARCH_STARTS = {"rise_search.json": None, "dob.json": "dob_initial.json", "asmc
 SEARCH_FACTORS = (0.5, 1.0, 2.0, 4.0)
 
 
-TUNED_FILES = {"rise_tuned.json", "dob_tuned.json", "asmc_tuned.json", "rise_lab_tuned.json", "rise_lab_wide_tuned.json"}  # test_tuned_gains.py
+TUNED_FILES = {"rise_tuned.json", "dob_tuned.json", "asmc_tuned.json", "rise_lab_tuned.json", "rise_lab_wide_tuned.json",
+               "asmc_lab_tuned.json"}  # test_tuned_gains.py
 
 
 def _shipped(filename):

@@ -111,6 +111,28 @@ def test_rise_lab_tuned_flies_the_lab_vehicle_with_the_filter_it_carries(filenam
     assert np.all(statuses(rise_jax.default_gains("rise"), ControlSettings()) != OK)
 
 
+def test_asmc_lab_tuned_flies_the_lab_vehicle_where_the_ideal_plants_asmc_fails():
+    """asmc_lab_tuned.json carries its 20 rad/s filtered attitude reference and flies 4 lab
+    draws (per-body +-30 %, 3 s, exact sign, limits on); asmc_tuned.json, tuned on the
+    ideal plant, fails every one of them with the same filter (one compiled program for
+    both). The 3000-draw certificate is in docs/results.md."""
+    path = GAINS_DIR / "asmc_lab_tuned.json"
+    control = load_gains_control(path)
+    assert control == {"filter_wn": 20.0, "attitude_reference": "filtered"}
+    model, nominal = rise_jax.paper_model()
+    settings = SimSettings(duration=3.0, saturate=True, record=False, realism=load_realism("lab"),
+                           control=ControlSettings(**control))  # fmt: skip
+
+    def statuses(filename):
+        gains = {k: jnp.asarray(v) for k, v in load_gains(GAINS_DIR / filename, 2, "asmc", warn=False)[1].items()}
+        result = run_montecarlo(model, "asmc", nominal, gains, paper_scenario(2), UncertaintySpec(),
+                                jax.random.PRNGKey(5), 4, settings, chunk=4)  # fmt: skip
+        return np.asarray(result.metrics.status)
+
+    assert np.all(statuses("asmc_lab_tuned.json") == OK)
+    assert np.all(statuses("asmc_tuned.json") != OK)
+
+
 @pytest.mark.slow
 def test_rise_lab_wide_tuned_flies_harsh_draws():
     """rise_lab_wide_tuned.json, tuned over a wider lab and never on harsh, flies 16 harsh

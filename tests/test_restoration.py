@@ -49,8 +49,8 @@ def _opposed(z):
 def test_restoration_meets_every_window_at_once():
     """Linear rates, so once both windows' gradients are seen one step meets them both: the
     restoration ends in at most three evaluations of the rates with every window below the
-    limit by the margin. A step on the largest window alone walks between the two windows
-    (each step raises the other by about twice what it lowers) and takes ten or more."""
+    limit by the margin. (A step on the largest window alone raises the other window by
+    more than it lowers the first, so the steps walk between the two.)"""
     tuner = _Windows(_opposed)
     z, steps, met = restore_stability(tuner, np.zeros(2), 0)
     assert met and steps <= 2, (steps, z)
@@ -73,6 +73,33 @@ def test_restoration_halves_a_step_after_which_a_flight_fails():
     z, steps, met = restore_stability(tuner, np.zeros(1), 0)
     assert not met and steps > 0
     assert np.all(np.isfinite(failing(z))) and 0 < z[0] <= 0.6, z
+
+
+def test_a_flight_that_fails_after_the_first_window_is_a_failed_step():
+    """As the sampled loop reports it: the first window is always flown, and a flight that
+    fails later leaves only its later windows nan (the growth rate over the flown windows
+    stays finite). Past z[0] = 0.3 the second window's flight fails on every draw, before
+    the first window's limit (z[0] = 1) is reached: the restoration must not call the
+    limit met at a point where the flights fail, nor return such a point."""
+
+    def later_failure(z):
+        rates = np.array([[1.0 - z[0], 0.5 - z[0]]] * 2)
+        rates[:, 1] = np.where(z[0] > 0.3, np.nan, rates[:, 1])
+        return rates
+
+    tuner = _Windows(later_failure)
+    z, steps, met = restore_stability(tuner, np.zeros(1), 0)
+    assert not met and steps > 0
+    assert np.all(np.isfinite(later_failure(z))) and 0 < z[0] <= 0.3, z
+
+
+def test_a_mode_no_gain_moves_does_not_stop_the_others():
+    """Draw 0's mode does not depend on z (a frozen gain's channel); draw 1's does. The step
+    restores draw 1 and reports the limit as missed, since draw 0 stays above it."""
+    tuner = _Windows(lambda z: np.array([[0.5 + 0 * z[0]], [1.0 - z[0]]]))
+    z, steps, met = restore_stability(tuner, np.zeros(1), 0)
+    assert not met and tuner.evaluations <= 3
+    np.testing.assert_allclose(1.0 - z[0], -STABILITY_MARGIN, atol=1e-6)
 
 
 def test_restoration_leaves_a_decaying_loop_alone():

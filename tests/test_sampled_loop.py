@@ -8,6 +8,7 @@ import pytest
 import rise_jax
 from rise_jax.analysis.sampled_loop import analysis_window, make_loop_spectrum, spectral_radius
 from rise_jax.batch.uncertainty import UncertaintySpec
+from rise_jax.cli.check_gains import format_growth
 from rise_jax.loop.realism import Realism, load_realism, realism_for_key
 from rise_jax.loop.rollout import OK, SimSettings, make_rollout
 from rise_jax.scenarios.references import Scenario, paper_scenario
@@ -194,3 +195,16 @@ def test_tuner_restores_a_diverging_loop_to_a_decaying_one(paper):
     metrics = jax.jit(make_rollout(model, "rise", settings))(nominal, nominal, restored, problem.scenario,
                                                              jax.random.key(0)).metrics  # fmt: skip
     assert int(metrics.status) == OK
+
+
+def test_check_gains_line_calls_a_growing_mode_a_screen_not_a_verdict():
+    """format_growth: 'decays on every draw' when every growth rate is negative; otherwise how
+    many draws grow, as a linearised screen that points to the flights."""
+    starts, flown = np.array([0.0, 2.0]), np.array([True, True, True])
+    decaying = format_growth(np.array([-0.1, -0.2, -0.3]), np.array([-0.1, -0.2]), starts, flown, "lab", 0.001, 9)
+    assert decaying.endswith("decays on every draw") and "max -0.1 /s" in decaying
+    growing = format_growth(np.array([0.4, -0.2, 1.5]), np.array([1.5, -0.2]), starts, flown[:3] & [True, False, True],
+                            "harsh", 0.001, 9)  # fmt: skip
+    assert "grows on 2 draws (linearised screen; fly them with montecarlo)" in growing
+    assert "1 flights failed before the last window" in growing and "(at t = 0 s)" in growing
+    assert "UNSTABLE" not in growing

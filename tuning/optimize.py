@@ -44,7 +44,9 @@ def _optimizer(config: TuneConfig):
 # Set (not 0): compile each program at its first call instead of side by side up front (serial_compile).
 SERIAL_COMPILE_ENV = "RISE_JAX_SERIAL_COMPILE"
 
-RESTORE_STEPS = 20  # Gauss-Newton steps of the control-rate restoration (each a few ms: no rollout)
+# Steps of each restoration: the control rate's take a few ms each (no rollout), the sampled
+# loop's one evaluation of the stability program each (seconds under a profile with sensors).
+RESTORE_STEPS = 20
 RESTORE_TARGET = 0.98  # restore every factor to this fraction of the limit (a little inside it)
 RESTORE_MAX_STEP = 1.0  # largest change of one z entry per step (log-gain units: a factor e)
 
@@ -90,9 +92,9 @@ def restore_control_rate(tuner: Tuner, z, iteration: int) -> Restored:
     return Restored(z, RESTORE_STEPS, False)
 
 
-def _capped(dz):
-    """dz scaled so that no z entry moves by more than RESTORE_MAX_STEP."""
-    return dz * min(1.0, RESTORE_MAX_STEP / max(np.max(np.abs(dz)), 1e-300))
+def _capped(dz, most: float = RESTORE_MAX_STEP):
+    """dz scaled so that no z entry moves by more than ``most``."""
+    return dz * min(1.0, most / max(np.max(np.abs(dz)), 1e-300))
 
 
 # 1/s: restore the slowest mode's growth rate to this much below the limit. Small: an integral
@@ -131,9 +133,13 @@ def restore_stability(tuner: Tuner, z, iteration: int) -> Restored:
     its current growth rate and the latest gradient seen for it, and each step is the
     least-norm change of z that brings all of them to STABILITY_MARGIN below the limit to
     first order (:func:`least_norm_step`), capped at a factor e per gain. A step after
-    which a draw that flew no longer does (its growth rate turns nan: the gains left the
-    region where the flight holds) is halved, up to STABILITY_HALVINGS times.
-    ``met`` is False where the limit was not reached in RESTORE_STEPS evaluations.
+    which a draw's flight reaches fewer windows than it did from the starting z (it fails
+    on the way: the gains left the region where it holds) is halved, up to
+    STABILITY_HALVINGS times. The floor is the start's, not the last point's: a loop
+    that diverges from the start has flights that fail early, and the way to a decaying
+    one can pass through points whose flights fail at other windows. ``met`` is False
+    where the limit was not reached: in RESTORE_STEPS steps, or where no step can move
+    the violated modes.
     """
     loss = tuner.problem.loss
     if loss.stability_weight == 0:
@@ -144,14 +150,16 @@ def restore_stability(tuner: Tuner, z, iteration: int) -> Restored:
     dtype = jnp.asarray(z).dtype
     for step in range(RESTORE_STEPS + 1):
         sigma, dsigma, rates = tuner.stability_windows(z, iteration)
-        finite = np.isfinite(sigma)
-        if accepted is not None and np.any(accepted[1] & ~finite):
+        flown = np.sum(np.isfinite(rates), axis=1)  # windows each draw's flight reached (0: it failed at once)
+        floor = flown if accepted is None else floor
+        if accepted is not None and np.any(flown < floor):
             if halvings == STABILITY_HALVINGS or step == RESTORE_STEPS:
-                return Restored(accepted[0], step, False)
+                return Restored(accepted, step, False)
             halvings += 1
             step_taken = step_taken / 2
-            z = tuner.place(jnp.asarray(np.asarray(accepted[0], dtype=np.float64) + step_taken, dtype=dtype))
+            z = tuner.place(jnp.asarray(np.asarray(accepted, dtype=np.float64) + step_taken, dtype=dtype))
             continue
+        finite = np.isfinite(sigma)
         if not finite.any():
             return Restored(z, step, False)
         if np.max(sigma[finite]) <= loss.stability_limit:
@@ -160,15 +168,17 @@ def restore_stability(tuner: Tuner, z, iteration: int) -> Restored:
             break
         for draw in np.flatnonzero(finite):
             seen[(int(draw), int(np.nanargmax(rates[draw])))] = np.asarray(dsigma[draw], dtype=np.float64)
-        keys = [key for key in seen if np.isfinite(rates[key])]
+        # A mode no gain moves (frozen or bounded gains) cannot be a constraint of the step:
+        # the step serves the others, and the penalty in the loss does the rest.
+        keys = [key for key in seen if np.isfinite(rates[key]) and np.any(seen[key] != 0)]
+        if not keys:
+            return Restored(z, step, False)
         rows = np.array([seen[key] for key in keys])
-        if not np.any(np.sum(rows * rows, axis=1) > 0):
-            return Restored(z, step, False)  # no gain moves these modes (frozen or bounded): the penalty does the rest
         current = np.array([rates[key] for key in keys], dtype=np.float64)
         dz = least_norm_step(rows, target - current)
-        if dz is None:
-            return Restored(z, step, False)
-        accepted, step_taken, halvings = (z, finite), _capped(dz), 0
+        if dz is None or not np.any(np.abs(dz) > 1e-12):
+            return Restored(z, step, False)  # no step meets them all, or what is left above the limit no gain moves
+        accepted, step_taken, halvings = z, _capped(dz), 0
         z = tuner.place(jnp.asarray(np.asarray(z, dtype=np.float64) + step_taken, dtype=dtype))
     return Restored(z, RESTORE_STEPS, False)
 
@@ -194,7 +204,7 @@ def restoration_line(restored: Restorations, loss, moved) -> str | None:
     limits = [(restored.rate, f"the control-rate limit {loss.rate_limit:g}"),
               (restored.stability, f"a sampled-loop growth rate below {loss.stability_limit:g} /s")]  # fmt: skip
     reached = [f"{what} in {r.steps} steps" for r, what in limits if r.steps and r.met]
-    missed = [f"{what} after {r.steps} steps (the loss's penalty goes on from there)" for r, what in limits if not r.met]
+    missed = [f"{what} after {r.steps} steps" for r, what in limits if not r.met]
     if not reached and not missed:
         return None
     entries = moved()

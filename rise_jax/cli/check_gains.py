@@ -163,9 +163,10 @@ def format_growth(growth, by_time, starts, flown, realism: str, period: float, w
     stable = int(np.sum(growth < 0))
     failed = int(np.sum(~flown))
     # A local screen about each window's operating point, not a flight: gains whose linearised
-    # loop grows at some window can still fly every draw (docs/theory.md), so it is not called unstable.
+    # loop grows at some window can still fly every draw (docs/theory.md), so the line says
+    # "grows", a property of the linearisation, and points to the flights.
     verdict = ("decays on every draw" if stable == len(growth) else
-               f"grows on {len(growth) - stable} draws (linearised; montecarlo flies them)")  # fmt: skip
+               f"grows on {len(growth) - stable} draws (linearised screen; fly them with montecarlo)")  # fmt: skip
     if failed:
         verdict += f"; {failed} flights failed before the last window"
     worst = int(np.argmax(by_time))

@@ -9,7 +9,7 @@ import pytest
 
 import rise_jax
 from rise_jax.controllers import ControlSettings
-from rise_jax.loop.realism import IDEAL, Realism
+from rise_jax.loop.realism import IDEAL, Realism, load_realism
 from rise_jax.loop.rollout import GROUPS, Judging, Memory, Numerics, SimSettings, Vehicle
 
 FLAT = {
@@ -118,4 +118,6 @@ def test_the_settings_block_of_a_summary_is_the_one_written_before_the_groups():
         "duration_s": 0.3, "dt_s": 0.0005, "control_every": 2, "final_window_s": 0.1, "max_position_error_m": None,
         "saturate": True, "control": {"dt": 0.001, "sign": "exact", "sign_eps": 0.01, "filter_wn": 80.0,
                                       "filter_zeta": 1.0, "attitude_reference": "auto"},
+        "realism": "ideal",
     }  # fmt: skip
+    assert settings_dict(settings.replace(realism=load_realism("lab")))["realism"] == "lab"

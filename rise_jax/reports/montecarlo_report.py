@@ -78,6 +78,7 @@ def settings_dict(settings: SimSettings) -> dict:
         "max_position_error_m": settings.max_position_error if math.isfinite(settings.max_position_error) else None,
         "saturate": settings.saturate,
         "control": dataclasses.asdict(settings.controller_settings),
+        "realism": settings.realism.name,  # the vehicle's profile: a certificate names what it certifies
     }
 
 

@@ -88,13 +88,18 @@ def restore_control_rate(tuner: Tuner, z, iteration: int) -> Restored:
         # would take huge steps), least-norm, the step capped at a factor e per gain.
         residual = worst_factor[active] - RESTORE_TARGET * limit
         dz = np.linalg.lstsq(worst_row[active], -residual, rcond=None)[0]
-        z = tuner.place(jnp.asarray(np.asarray(z, dtype=np.float64) + _capped(dz), dtype=jnp.asarray(z).dtype))
+        z = _moved(tuner, z, _capped(dz))
     return Restored(z, RESTORE_STEPS, False)
 
 
 def _capped(dz, most: float = RESTORE_MAX_STEP):
     """dz scaled so that no z entry moves by more than ``most``."""
     return dz * min(1.0, most / max(np.max(np.abs(dz)), 1e-300))
+
+
+def _moved(tuner: Tuner, z, dz):
+    """z + dz (dz float64, numpy) in z's dtype, placed as the optimiser's iterates are."""
+    return tuner.place(jnp.asarray(np.asarray(z, dtype=np.float64) + dz, dtype=jnp.asarray(z).dtype))
 
 
 # 1/s: restore the slowest mode's growth rate to this much below the limit. Small: an integral
@@ -146,18 +151,18 @@ def restore_stability(tuner: Tuner, z, iteration: int) -> Restored:
         return Restored(z, 0, True)
     target = loss.stability_limit - STABILITY_MARGIN
     seen: dict[tuple[int, int], np.ndarray] = {}  # (draw, window) -> its latest gradient row
-    accepted, step_taken, halvings = None, None, 0
-    dtype = jnp.asarray(z).dtype
+    accepted, step_taken, halvings, floor = None, None, 0, None
     for step in range(RESTORE_STEPS + 1):
         sigma, dsigma, rates = tuner.stability_windows(z, iteration)
         flown = np.sum(np.isfinite(rates), axis=1)  # windows each draw's flight reached (0: it failed at once)
-        floor = flown if accepted is None else floor
-        if accepted is not None and np.any(flown < floor):
+        if floor is None:
+            floor = flown  # the start's
+        elif np.any(flown < floor):
             if halvings == STABILITY_HALVINGS or step == RESTORE_STEPS:
                 return Restored(accepted, step, False)
             halvings += 1
             step_taken = step_taken / 2
-            z = tuner.place(jnp.asarray(np.asarray(accepted, dtype=np.float64) + step_taken, dtype=dtype))
+            z = _moved(tuner, accepted, step_taken)
             continue
         finite = np.isfinite(sigma)
         if not finite.any():
@@ -179,7 +184,7 @@ def restore_stability(tuner: Tuner, z, iteration: int) -> Restored:
         if dz is None or not np.any(np.abs(dz) > 1e-12):
             return Restored(z, step, False)  # no step meets them all, or what is left above the limit no gain moves
         accepted, step_taken, halvings = z, _capped(dz), 0
-        z = tuner.place(jnp.asarray(np.asarray(z, dtype=np.float64) + step_taken, dtype=dtype))
+        z = _moved(tuner, z, step_taken)
     return Restored(z, RESTORE_STEPS, False)
 
 
